@@ -42,7 +42,7 @@ def np_M(qq, P):
     s, c = np.sin(qq[:, 1]), np.cos(qq[:, 1])
     k = len(qq)
     M = np.zeros((k, 3, 3))
-    M[:, 0, 0] = P["I1"] + P["I2"] + P["I3"] + P["m2"] * P["dc2"] ** 2 * s ** 2
+    M[:, 0, 0] = P["I1"] + P["I2"] + P["I3"] + P["m2"] * P["dc2"] ** 2 * s**2
     M[:, 0, 2] = M[:, 2, 0] = P["I3"] * c
     M[:, 1, 1] = P["I2"] + P["I3"] + P["m2"] * P["dc2"] ** 2
     M[:, 2, 2] = P["I3"]
@@ -159,12 +159,16 @@ def main():
     dl = np.max(np.abs(lam_pb - lam_np)) / np.max(np.abs(lam_pb))
     dr = np.max(np.abs(r_pb - r_np) / np.abs(r_pb))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus; {k} PERA S1 states")
-    print(f"pbctune (JAX, jit+vmap, chunk {args.chunk}): {t_pb:8.3f} s  {k / t_pb:12.0f} points/s "
-          f"(compile + first chunk {t_compile:.1f} s, not included)")
+    print(
+        f"pbctune (JAX, jit+vmap, chunk {args.chunk}): {t_pb:8.3f} s  {k / t_pb:12.0f} points/s "
+        f"(compile + first chunk {t_compile:.1f} s, not included)"
+    )
     print(f"numpy baseline (finite differences)     : {t_np:8.3f} s  {k / t_np:12.0f} points/s")
     print(f"ratio pbctune / baseline: {t_np / t_pb:.2f}x")
-    print(f"agreement on {m} states: lambda_min max rel. diff {dl:.2e}, rate max rel. diff {dr:.2e} "
-          "(finite-difference error of the baseline)")
+    print(
+        f"agreement on {m} states: lambda_min max rel. diff {dl:.2e}, rate max rel. diff {dr:.2e} "
+        "(finite-difference error of the baseline)"
+    )
 
 
 if __name__ == "__main__":

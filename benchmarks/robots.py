@@ -80,8 +80,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=10000, help="configurations per pbctune batch")
     parser.add_argument("--repeats", type=int, default=5, help="timings per method (best is reported)")
-    parser.add_argument("--pin-samples", type=int, default=None, help="configurations in the Pinocchio loop "
-                        "(default: the batch size)")
+    parser.add_argument(
+        "--pin-samples", type=int, default=None, help="configurations in the Pinocchio loop (default: the batch size)"
+    )
     parser.add_argument("--robots", nargs="+", default=["panda", "ur5"])
     args = parser.parse_args(argv)
     pin_samples = args.pin_samples or args.batch
@@ -91,8 +92,10 @@ def main(argv=None):
         sys.exit('this benchmark needs Pinocchio: pip install "pbctune[robots]"')
 
     print(f"M(q) + gravity torque, evaluations per second (best of {args.repeats})")
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform} ({os.cpu_count()} CPUs, {platform.machine()}), "
-          f"pinocchio {pin.__version__}; pbctune batch {args.batch}, Pinocchio loop {pin_samples}")
+    print(
+        f"jax {jax.__version__} on {jax.devices()[0].platform} ({os.cpu_count()} CPUs, {platform.machine()}), "
+        f"pinocchio {pin.__version__}; pbctune batch {args.batch}, Pinocchio loop {pin_samples}"
+    )
     header = f"{'robot':<7} {'n':>2} {'pbctune jit(vmap)':>18} {'pinocchio loop':>15} {'ratio':>7} {'max rel diff':>13}"
     print(header)
     print("-" * len(header))

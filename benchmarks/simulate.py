@@ -43,7 +43,7 @@ import jax  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import pbctune  # noqa: E402  (enables float64)
-from pbctune._simulate import closed_loop_field  # noqa: E402
+from pbctune._simulate._field import closed_loop_field  # noqa: E402
 
 S1 = {"kp": [5.0, 15.0, 20.0], "ki": [200.0, 250.0, 350.0]}
 Q_STAR = [-1.8, 1.57, 0.78]
@@ -82,10 +82,14 @@ def main(argv=None):
     ts = np.linspace(0.0, args.t_final, args.n_points)
     opts = dict(t_eval=ts, solver=args.solver, rtol=args.rtol, atol=args.atol)
 
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f}; jax {jax.__version__} on {jax.devices()[0].platform}")
-    print(f"problem: PERA S1, q* = {Q_STAR}, {args.n} random initial errors in [-0.5, 0.5]^3 rad at rest, "
-          f"{args.t_final:g} s, {args.n_points} saved times, rtol={args.rtol:g}, atol={args.atol:g}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"load average {os.getloadavg()[0]:.2f}; jax {jax.__version__} on {jax.devices()[0].platform}"
+    )
+    print(
+        f"problem: PERA S1, q* = {Q_STAR}, {args.n} random initial errors in [-0.5, 0.5]^3 rad at rest, "
+        f"{args.t_final:g} s, {args.n_points} saved times, rtol={args.rtol:g}, atol={args.atol:g}"
+    )
 
     # ---------------------------------------------------------------- pbctune
     t0 = time.perf_counter()
@@ -97,12 +101,16 @@ def main(argv=None):
     rate_dx = args.n / t_dx
     st = res.stats
     assert np.array_equal(res.x, simulate_warm.x)
-    print(f"\npbctune.simulate ({st['solver']}, PI controller pcoeff={st['pcoeff']:g} icoeff={st['icoeff']:g}; "
-          f"field: {st['field_impl']})")
+    print(
+        f"\npbctune.simulate ({st['solver']}, PI controller pcoeff={st['pcoeff']:g} icoeff={st['icoeff']:g}; "
+        f"field: {st['field_impl']})"
+    )
     print(f"  first call (trace + compile + run): {t_first:8.2f} s")
-    print(f"  warm call:                          {t_dx:8.2f} s  -> {rate_dx:9.1f} trajectories/s "
-          f"(steps per trajectory: mean {st['steps_mean']:.0f}, max {st['steps_max']}, "
-          f"rejected mean {st['rejected_mean']:.0f})")
+    print(
+        f"  warm call:                          {t_dx:8.2f} s  -> {rate_dx:9.1f} trajectories/s "
+        f"(steps per trajectory: mean {st['steps_mean']:.0f}, max {st['steps_max']}, "
+        f"rejected mean {st['rejected_mean']:.0f})"
+    )
 
     # ---------------------------------------------------------------- scipy
     fn = closed_loop_field(cl)
@@ -118,19 +126,25 @@ def main(argv=None):
     print(f"\nscipy.integrate.solve_ivp, Python loop over {ns} trajectories, same field (jax.jit, one state per call)")
     t_rk, y_rk, nf_rk = _scipy_loop(rhs, xs, ts, "RK45", args.rtol, args.atol)
     rate_rk = ns / t_rk
-    print(f"  RK45:   {t_rk:8.2f} s  -> {rate_rk:9.3f} trajectories/s  ({nf_rk:.0f} field calls per trajectory); "
-          f"max |x_pbctune - x_scipy| = {np.abs(res.x[:ns] - y_rk).max():.2e}")
+    print(
+        f"  RK45:   {t_rk:8.2f} s  -> {rate_rk:9.3f} trajectories/s  ({nf_rk:.0f} field calls per trajectory); "
+        f"max |x_pbctune - x_scipy| = {np.abs(res.x[:ns] - y_rk).max():.2e}"
+    )
     rates = {}
     if not args.no_stiff_scipy:
         for method, jj in (("LSODA", jac), ("Radau", jac)):
             t_m, y_m, nf_m = _scipy_loop(rhs, xs, ts, method, args.rtol, args.atol, jac=jj)
             rates[method] = ns / t_m
-            print(f"  {method + ':':7s} {t_m:8.2f} s  -> {rates[method]:9.3f} trajectories/s  ({nf_m:.0f} field calls per "
-                  f"trajectory, autodiff Jacobian); max |x_pbctune - x_scipy| = {np.abs(res.x[:ns] - y_m).max():.2e}")
+            print(
+                f"  {method + ':':7s} {t_m:8.2f} s  -> {rates[method]:9.3f} trajectories/s  ({nf_m:.0f} field calls per "
+                f"trajectory, autodiff Jacobian); max |x_pbctune - x_scipy| = {np.abs(res.x[:ns] - y_m).max():.2e}"
+            )
     nref = min(5, ns)
     _, y_ref, _ = _scipy_loop(rhs, xs[:nref], ts, "Radau", 1e-11, 1e-13, jac=jac)
-    print(f"  accuracy vs Radau rtol=1e-11 on {nref} trajectories: pbctune {np.abs(res.x[:nref] - y_ref).max():.2e}, "
-          f"RK45 {np.abs(y_rk[:nref] - y_ref).max():.2e}")
+    print(
+        f"  accuracy vs Radau rtol=1e-11 on {nref} trajectories: pbctune {np.abs(res.x[:nref] - y_ref).max():.2e}, "
+        f"RK45 {np.abs(y_rk[:nref] - y_ref).max():.2e}"
+    )
 
     print(f"\nratio pbctune / scipy RK45 loop: {rate_dx / rate_rk:8.1f}x   (target >= 40x)")
     for method, r in rates.items():

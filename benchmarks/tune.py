@@ -40,32 +40,39 @@ def main():
     from scipy.optimize import minimize
 
     import pbctune
-    from pbctune import _tuning as tu
+    from pbctune._tune._search import synthesize
     from pbctune.models import pera
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"pbctune {pbctune.__version__}, {platform.processor() or platform.machine()}, {cores} cores, "
-          f"python {platform.python_version()}")
+    print(
+        f"pbctune {pbctune.__version__}, {platform.processor() or platform.machine()}, {cores} cores, "
+        f"python {platform.python_version()}"
+    )
     arm = pera()
     q_star = [-1.8, 1.57, 0.78]
     cl = pbctune.pid_pbc(arm, [5, 15, 20], [200, 250, 350], q_star=q_star)
     alpha = args.rate
 
     t0 = time.perf_counter()
-    first = tu.synthesize(cl, alpha)
+    first = synthesize(cl, alpha)
     t_first = time.perf_counter() - t0
     print(f"first call (compiles the Jacobian, certificate and simulation programs): {t_first:.1f} s")
     times, res = [], None
     for _ in range(max(1, args.repeats)):
         t0 = time.perf_counter()
-        res = tu.synthesize(cl, alpha)
+        res = synthesize(cl, alpha)
         times.append(time.perf_counter() - t0)
     t_ours = min(times)
-    print(f"pbctune synthesize (certified {alpha:g} 1/s): {t_ours:.2f} s (best of {len(times)}; "
-          + ", ".join(f"{k} {v:.2f} s" for k, v in res.timings.items() if k != "total") + ")")
-    print(f"  feasible {res.feasible}, certified {res.certified_rate:.5g} 1/s, true local {res.true_local_rate:.5g} "
-          f"1/s, cost {res.cost:.5g}, gains kp = {np.round(np.diag(res.kp), 4).tolist()}, "
-          f"ki = {np.round(np.diag(res.ki), 4).tolist()}")
+    print(
+        f"pbctune synthesize (certified {alpha:g} 1/s): {t_ours:.2f} s (best of {len(times)}; "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in res.timings.items() if k != "total")
+        + ")"
+    )
+    print(
+        f"  feasible {res.feasible}, certified {res.certified_rate:.5g} 1/s, true local {res.true_local_rate:.5g} "
+        f"1/s, cost {res.cost:.5g}, gains kp = {np.round(np.diag(res.kp), 4).tolist()}, "
+        f"ki = {np.round(np.diag(res.ki), 4).tolist()}"
+    )
     assert first.feasible == res.feasible
 
     # ---- naive baseline: COBYLA with a fresh certificate per evaluation
@@ -95,20 +102,28 @@ def main():
     z0 = np.log(np.array([5.0, 15.0, 20.0, 200.0, 250.0, 350.0]))
     t0 = time.perf_counter()
     try:
-        minimize(lambda z: np.linalg.norm(np.exp(z[:3])) + np.linalg.norm(np.exp(z[3:])), z0, method="COBYLA",
-                 constraints=[{"type": "ineq", "fun": lambda z: cert_rate(z) - alpha}],
-                 options={"maxiter": 10 * args.baseline_evals, "rhobeg": 0.5})
+        minimize(
+            lambda z: np.linalg.norm(np.exp(z[:3])) + np.linalg.norm(np.exp(z[3:])),
+            z0,
+            method="COBYLA",
+            constraints=[{"type": "ineq", "fun": lambda z: cert_rate(z) - alpha}],
+            options={"maxiter": 10 * args.baseline_evals, "rhobeg": 0.5},
+        )
         stopped = "converged"
     except Budget:
         stopped = f"stopped at the budget of {args.baseline_evals} certificates"
     t_base = time.perf_counter() - t0
     per = t_base / max(evals["n"], 1)
     best = evals["best"]
-    print(f"baseline COBYLA + fresh certificate per evaluation: {t_base:.1f} s, {evals['n']} certificates "
-          f"({per:.2f} s each), {stopped}; best feasible cost {best:.5g}"
-          + (f" (certified {evals['best_x'][2]:.5g} 1/s)" if evals["best_x"] else " (none feasible)"))
-    print(f"ratio baseline / pbctune: {t_base / t_ours:.1f}x in wall time; cost reached: pbctune {res.cost:.5g}, "
-          f"baseline {best:.5g} ({best / res.cost:.2f}x pbctune's)")
+    print(
+        f"baseline COBYLA + fresh certificate per evaluation: {t_base:.1f} s, {evals['n']} certificates "
+        f"({per:.2f} s each), {stopped}; best feasible cost {best:.5g}"
+        + (f" (certified {evals['best_x'][2]:.5g} 1/s)" if evals["best_x"] else " (none feasible)")
+    )
+    print(
+        f"ratio baseline / pbctune: {t_base / t_ours:.1f}x in wall time; cost reached: pbctune {res.cost:.5g}, "
+        f"baseline {best:.5g} ({best / res.cost:.2f}x pbctune's)"
+    )
     print(f"target: pbctune under 10 s on 2 cores -> {'met' if t_ours < 10 else 'NOT met'} ({t_ours:.2f} s)")
 
 

@@ -22,7 +22,7 @@ import pytest
 
 import pbctune
 from pbctune import MechanicalSystem, pid_pbc
-from pbctune._pointwise import pointwise
+from pbctune._certify._pointwise import pointwise
 
 #: Table 1 of the paper (K_D = 0 in all three).
 GAINS = {
@@ -72,8 +72,14 @@ def flexible_joint(gear: float = 1.0):
 
 def pera_loop(name="S1", kd=None, gravity_compensation=False):
     """PERA under PID-PBC with a gain set of Table 1."""
-    return pid_pbc(pera(), GAINS[name]["kp"], GAINS[name]["ki"], kd=kd, q_star=PERA_Q_STAR,
-                   gravity_compensation=gravity_compensation)
+    return pid_pbc(
+        pera(),
+        GAINS[name]["kp"],
+        GAINS[name]["ki"],
+        kd=kd,
+        q_star=PERA_Q_STAR,
+        gravity_compensation=gravity_compensation,
+    )
 
 
 PELICAN_KD_DIAG = [0.2, 0.5]
@@ -81,8 +87,9 @@ PELICAN_KD_FULL = [[0.3, 0.1], [0.1, 0.2]]
 
 
 def pelican_loop(kd=None, gravity_compensation=False):
-    return pid_pbc(pelican(), [3.0, 1.0], [40.0, 20.0], kd=kd, q_star=PELICAN_Q_STAR,
-                   gravity_compensation=gravity_compensation)
+    return pid_pbc(
+        pelican(), [3.0, 1.0], [40.0, 20.0], kd=kd, q_star=PELICAN_Q_STAR, gravity_compensation=gravity_compensation
+    )
 
 
 def flex_loop(kd=None, gear=1.0):
@@ -93,8 +100,9 @@ def random_states(cl, k=32, radius=0.6, seed=0):
     """``k`` states ``(q* + dq, p)`` with ``dq, p`` uniform in ``[-radius, radius]``."""
     rng = np.random.default_rng(seed)
     n = cl.n
-    return np.hstack([np.asarray(cl.q_star) + rng.uniform(-radius, radius, (k, n)),
-                      rng.uniform(-radius, radius, (k, n))])
+    return np.hstack(
+        [np.asarray(cl.q_star) + rng.uniform(-radius, radius, (k, n)), rng.uniform(-radius, radius, (k, n))]
+    )
 
 
 #: Rows per compiled call of `batch` (inputs are padded to it, so every call has one shape).
@@ -109,6 +117,7 @@ def batch(f):
     processes ``X`` in blocks of `BATCH_ROWS` rows (the last one padded), so any number of rows
     reuses it too.
     """
+
     def f3(obj, x, extra):
         return f(obj, x)
 
@@ -157,11 +166,24 @@ def loop_quantities(cl, x):
     law = -ctrl.KP @ sysm.y(q, p) - ctrl.KI @ e - ctrl.KD @ ydot
     if ctrl.gravity_compensation:
         law = law + jnp.linalg.solve(G, sysm.grad_U(q))
-    return {"plant": plant, "field": field, "u": u, "law": law, "Md": cl.Md(q), "J": cl.J(q, p), "Dd": Dd,
-            "E": E, "E_formula": jnp.eye(n) + G @ ctrl.KD @ G.T @ Minv, "Fd": cl.Fd(q, p), "grad_Hd": grad_Hd,
-            "gamma_T_grad": jnp.concatenate([gbq + B.T @ gbp, E.T @ gbp]),
-            "gamma_T_grad_wrong": jnp.concatenate([gbq + B_wrong.T @ gbp, E.T @ gbp]),
-            "Hd": cl.Hd(q, p), "Hdot": grad_Hd @ field, "minus_pDp": -gp @ Dd @ gp}
+    return {
+        "plant": plant,
+        "field": field,
+        "u": u,
+        "law": law,
+        "Md": cl.Md(q),
+        "J": cl.J(q, p),
+        "Dd": Dd,
+        "E": E,
+        "E_formula": jnp.eye(n) + G @ ctrl.KD @ G.T @ Minv,
+        "Fd": cl.Fd(q, p),
+        "grad_Hd": grad_Hd,
+        "gamma_T_grad": jnp.concatenate([gbq + B.T @ gbp, E.T @ gbp]),
+        "gamma_T_grad_wrong": jnp.concatenate([gbq + B_wrong.T @ gbp, E.T @ gbp]),
+        "Hd": cl.Hd(q, p),
+        "Hdot": grad_Hd @ field,
+        "minus_pDp": -gp @ Dd @ gp,
+    }
 
 
 batch_loop_quantities = batch(loop_quantities)

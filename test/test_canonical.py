@@ -17,8 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pbctune import canonical_form
 from conftest import KD_FULL, PERA_Q_STAR, batch, pera_loop, random_states, rel_rows
+from pbctune import canonical_form
 
 
 def _canon(cl, x):
@@ -44,13 +44,31 @@ def _canon(cl, x):
     d = x[:n] - cl.q_star
     q_small = 1e-7 * d / jnp.linalg.norm(d)
     H0 = cf.hess_U(jnp.zeros(n))
-    return {"z": z, "chain": chain, "field": cf.field(z), "field_printed": cfp.field(z), "no_J3": no_J3,
-            "printed_J": printed_J, "back": cf.from_canonical(z), "T": T, "Md_inv": cl.Md_inv(x[:n]),
-            "A": A, "A_formula": cl.system.Minv(x[:n]) @ Tinv_T, "D": D, "D_printed": cfp.D(q, p),
-            "J": cf.J(q, p), "J3": J3, "H": cf.H(z), "Hd": cl.Hd_x(x), "Ud_star": cl.Ud(cl.q_star),
-            "U0": cf.U(jnp.zeros(n)), "U0_printed": cfp.U(jnp.zeros(n)),
-            "U_small": cf.U(q_small), "U_small_quadratic": 0.5 * q_small @ H0 @ q_small,
-            "U_small_naive": cl.Ud(cl.q_star + q_small) - cl.Ud(cl.q_star)}
+    return {
+        "z": z,
+        "chain": chain,
+        "field": cf.field(z),
+        "field_printed": cfp.field(z),
+        "no_J3": no_J3,
+        "printed_J": printed_J,
+        "back": cf.from_canonical(z),
+        "T": T,
+        "Md_inv": cl.Md_inv(x[:n]),
+        "A": A,
+        "A_formula": cl.system.Minv(x[:n]) @ Tinv_T,
+        "D": D,
+        "D_printed": cfp.D(q, p),
+        "J": cf.J(q, p),
+        "J3": J3,
+        "H": cf.H(z),
+        "Hd": cl.Hd_x(x),
+        "Ud_star": cl.Ud(cl.q_star),
+        "U0": cf.U(jnp.zeros(n)),
+        "U0_printed": cfp.U(jnp.zeros(n)),
+        "U_small": cf.U(q_small),
+        "U_small_quadratic": 0.5 * q_small @ H0 @ q_small,
+        "U_small_naive": cl.Ud(cl.q_star + q_small) - cl.Ud(cl.q_star),
+    }
 
 
 _batch_canon = batch(_canon)

@@ -15,13 +15,24 @@ import numpy as np
 import pytest
 
 import pbctune as pb
-from pbctune._canonical import canonical_form
-from pbctune._cli_models import PERA_GAIN_SETS, PERA_Q_STAR
-from pbctune._lyapunov import Lyapunov, LyapunovFamily
-from pbctune._pointwise import hessians_at_origin
+from pbctune._certify._canonical import canonical_form
+from pbctune._certify._lyapunov import Lyapunov, LyapunovFamily
+from pbctune._certify._pointwise import hessians_at_origin
+from pbctune._paper._section5 import PERA_GAIN_SETS, PERA_Q_STAR
 
-JSON_KEYS = ["true_local_rate", "empirical_rate", "paper_rate", "corrected_rate", "sharp_rate", "optimized_rate",
-             "epsilon", "envelope_constant", "region", "samples_checked", "model_parameters"]
+JSON_KEYS = [
+    "true_local_rate",
+    "empirical_rate",
+    "paper_rate",
+    "corrected_rate",
+    "sharp_rate",
+    "optimized_rate",
+    "epsilon",
+    "envelope_constant",
+    "region",
+    "samples_checked",
+    "model_parameters",
+]
 
 
 @pytest.fixture(scope="module")

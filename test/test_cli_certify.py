@@ -9,8 +9,19 @@ import pytest
 
 from pbctune import cli
 
-KEYS = ["true_local_rate", "empirical_rate", "paper_rate", "corrected_rate", "sharp_rate", "optimized_rate",
-        "epsilon", "envelope_constant", "region", "samples_checked", "model_parameters"]
+KEYS = [
+    "true_local_rate",
+    "empirical_rate",
+    "paper_rate",
+    "corrected_rate",
+    "sharp_rate",
+    "optimized_rate",
+    "epsilon",
+    "envelope_constant",
+    "region",
+    "samples_checked",
+    "model_parameters",
+]
 
 
 def _run(capsys, argv):
@@ -20,9 +31,29 @@ def _run(capsys, argv):
 
 
 def test_certify_json_contract(capsys):
-    rc, out, _ = _run(capsys, ["certify", "--model", "pera", "--kp", "5,15,20", "--ki", "200,250,350",
-                               "--kd", "0,0,0", "--q-star", "-1.8,1.57,0.78", "--inertia", "0.03,0.016,0.006",
-                               "--samples", "1024", "--verify-samples", "2048", "--json"])
+    rc, out, _ = _run(
+        capsys,
+        [
+            "certify",
+            "--model",
+            "pera",
+            "--kp",
+            "5,15,20",
+            "--ki",
+            "200,250,350",
+            "--kd",
+            "0,0,0",
+            "--q-star",
+            "-1.8,1.57,0.78",
+            "--inertia",
+            "0.03,0.016,0.006",
+            "--samples",
+            "1024",
+            "--verify-samples",
+            "2048",
+            "--json",
+        ],
+    )
     assert rc == 0
     d = json.loads(out)
     for k in KEYS:
@@ -34,20 +65,38 @@ def test_certify_json_contract(capsys):
 
 
 def test_certify_full_matrix_gain_and_text_output(capsys):
-    rc, out, _ = _run(capsys, ["certify", "--model", "pera", "--kp", "[[5,1,0],[1,15,0],[0,0,20]]",
-                               "--ki", "200,250,350", "--samples", "512", "--verify-samples", "1024",
-                               "--no-simulate", "--quiet"])
+    rc, out, _ = _run(
+        capsys,
+        [
+            "certify",
+            "--model",
+            "pera",
+            "--kp",
+            "[[5,1,0],[1,15,0],[0,0,20]]",
+            "--ki",
+            "200,250,350",
+            "--samples",
+            "512",
+            "--verify-samples",
+            "1024",
+            "--no-simulate",
+            "--quiet",
+        ],
+    )
     assert rc == 0
     assert "optimized" in out and "NOT a bound" in out
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--ki", "200,250"], "expected 3 diagonal entries"),
-    (["--ki", "200,-250,350"], "positive definite"),
-    (["--kp", "[[5,1],[1,15]]"], "3x3"),
-    (["--q-star", "1,2"], "expected 3 numbers"),
-    (["--inertia", "0.03,0.016,abc"], "--inertia"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--ki", "200,250"], "expected 3 diagonal entries"),
+        (["--ki", "200,-250,350"], "positive definite"),
+        (["--kp", "[[5,1],[1,15]]"], "3x3"),
+        (["--q-star", "1,2"], "expected 3 numbers"),
+        (["--inertia", "0.03,0.016,abc"], "--inertia"),
+    ],
+)
 def test_certify_bad_input_exit_code_and_message(capsys, argv, needle):
     rc, _, err = _run(capsys, ["certify", "--model", "pera", "--json", *argv])
     assert rc == 2

@@ -18,8 +18,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import (KD_DIAG, KD_FULL, PELICAN_KD_DIAG, PELICAN_KD_FULL, batch_loop_quantities, flex_loop,
-                      pelican_loop, pera_loop, random_states, rel_rows)
+from conftest import (
+    KD_DIAG,
+    KD_FULL,
+    PELICAN_KD_DIAG,
+    PELICAN_KD_FULL,
+    batch_loop_quantities,
+    flex_loop,
+    pelican_loop,
+    pera_loop,
+    random_states,
+    rel_rows,
+)
 
 # case -> closed-loop factory; each factory builds the loop with K_D = 0, diagonal, non-diagonal
 LOOPS = {

@@ -24,8 +24,9 @@ def test_public_name_documented(qualname, obj):
     doc = inspect.getdoc(obj)
     assert doc and len(doc) > 20, f"{qualname} has no docstring"
     if inspect.isfunction(obj):
-        params = [p for p in inspect.signature(obj).parameters.values()
-                  if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)]
+        params = [
+            p for p in inspect.signature(obj).parameters.values() if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)
+        ]
         if params:
             assert "Parameters" in doc, f"{qualname}: numpydoc 'Parameters' section missing"
         assert "Returns" in doc or "Yields" in doc or "Raises" in doc, f"{qualname}: 'Returns' section missing"

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pbctune import _linalg as la
+from pbctune._util import _linalg as la
 
 
 def _spd(rng, n, cond=10.0):
@@ -22,8 +22,9 @@ def test_mm_is_the_matrix_product(shape):
     np.testing.assert_allclose(np.asarray(la.mm(jnp.asarray(a), jnp.asarray(b))), a @ b, rtol=1e-13, atol=1e-13)
     # under vmap too
     A, B = rng.normal(size=(7,) + shape[0]), rng.normal(size=(7,) + shape[1])
-    np.testing.assert_allclose(np.asarray(jax.vmap(la.mm)(A, B)), np.einsum("kij,kj...->ki...", A, B), rtol=1e-13,
-                               atol=1e-13)
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(la.mm)(A, B)), np.einsum("kij,kj...->ki...", A, B), rtol=1e-13, atol=1e-13
+    )
 
 
 @pytest.mark.parametrize("n", [1, 3, 4, 6])
@@ -51,13 +52,13 @@ def test_spd_inverse_value_and_custom_derivatives(n):
 def _cases(rng, n):
     Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
     X = rng.normal(size=(400, n, n))
-    mats = list(X + np.swapaxes(X, 1, 2))                                   # random indefinite
-    mats += [Q @ np.diag(np.r_[[1.0, 1.0], np.arange(2, n)]) @ Q.T]          # repeated lambda_min
+    mats = list(X + np.swapaxes(X, 1, 2))  # random indefinite
+    mats += [Q @ np.diag(np.r_[[1.0, 1.0], np.arange(2, n)]) @ Q.T]  # repeated lambda_min
     mats += [Q @ np.diag(np.r_[[1.0, 1.0 + 1e-10], np.arange(2, n)]) @ Q.T]  # tight cluster
-    mats += [np.diag(np.arange(n, 0, -1.0))]                                 # diagonal (already tridiagonal)
+    mats += [np.diag(np.arange(n, 0, -1.0))]  # diagonal (already tridiagonal)
     mats += [np.zeros((n, n)), 1e-8 * np.eye(n), -3.0 * np.eye(n), 1e8 * _spd(rng, n, 1e6)]
     T = np.diag(np.full(n, 2.0)) - np.diag(np.ones(n - 1), 1) - np.diag(np.ones(n - 1), -1)
-    mats += [T]                                                              # tridiagonal Laplacian
+    mats += [T]  # tridiagonal Laplacian
     return np.asarray(mats)
 
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import pbctune
-from pbctune import Lyapunov, LyapunovFamily, canonical_form
 from conftest import KD_FULL, N_POINTS, batch, pera_loop, random_states, rel_rows
+from pbctune import Lyapunov, LyapunovFamily, canonical_form
 
 EPS = 0.02
 PHI_CONST = np.array([[0.9, 0.2, -0.1], [0.1, 1.1, 0.3], [-0.2, 0.0, 0.8]])
@@ -99,8 +99,14 @@ def test_Upsilon_10_is_the_symmetric_part_of_9(lyap, where):
 @pytest.mark.parametrize("where", ["traj", "kd"])
 def test_family_reproduces_Lyapunov(lyap, where):
     r = lyap[where]
-    for fam, ref in (("fam_S_AT", "S_AT"), ("fam_Sdot_AT", "Sdot_AT"), ("fam_S_const", "S_const"),
-                     ("fam_Sdot_const", "Sdot_const"), ("fam_S_ATK", "S_ATK"), ("fam_Sdot_ATK", "Sdot_ATK")):
+    for fam, ref in (
+        ("fam_S_AT", "S_AT"),
+        ("fam_Sdot_AT", "Sdot_AT"),
+        ("fam_S_const", "S_const"),
+        ("fam_Sdot_const", "Sdot_const"),
+        ("fam_S_ATK", "S_ATK"),
+        ("fam_Sdot_ATK", "Sdot_ATK"),
+    ):
         _close(r[fam], r[ref], 1e-12)
     # the cross terms matter at these states (the comparison is not between two copies of H)
     assert np.abs(r["S_AT"] - r["S_const"]).max() > 1e-6

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import pbctune as pb
-from pbctune._canonical import canonical_form
-from pbctune._lyapunov import Lyapunov
+from pbctune._certify._canonical import canonical_form
+from pbctune._certify._lyapunov import Lyapunov
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -50,8 +50,9 @@ def test_pointwise_rates_match_independent_numpy(bench):
 
 def test_pointwise_rates_match_lyapunov_definitions():
     arm, X = _states(300, seed=1)
-    cl = pb.pid_pbc(arm, [5, 15, 20], [200, 250, 350], [[0.3, 0.1, 0], [0.1, 1, 0], [0, 0, 2]],
-                    q_star=[-1.8, 1.57, 0.78])
+    cl = pb.pid_pbc(
+        arm, [5, 15, 20], [200, 250, 350], [[0.3, 0.1, 0], [0.1, 1, 0], [0, 0, 2]], q_star=[-1.8, 1.57, 0.78]
+    )
     eps = 2e-3
     lam, rate = pb.pointwise_rates(cl, X, eps, chunk=128)
     cf = canonical_form(cl)

@@ -18,11 +18,13 @@ import numpy as np
 import pytest
 
 import pbctune
-from pbctune import _cli_reproduce, cli
-from pbctune._cli_models import PERA_GAIN_SETS, PERA_Q_STAR, closed_loop_from_args
-from pbctune._reproduce import (PAPER_CLAIMS, PERA_REST_POSE, _tail_envelope, joint_empirical_rates,
-                                joint_true_rates, modal_participation)
-from pbctune._simulate import SimulationResult
+from pbctune import cli
+from pbctune._loop._spectra import joint_true_rates, modal_participation
+from pbctune._paper._section5 import PAPER_CLAIMS, PERA_GAIN_SETS, PERA_Q_STAR, PERA_REST_POSE
+from pbctune._simulate._decay import _tail_envelope, joint_empirical_rates
+from pbctune._simulate._simulate import SimulationResult
+from pbctune.cli import _reproduce as _cli_reproduce
+from pbctune.cli._registry import closed_loop_from_args
 
 # smaller sample sets than the command's defaults keep the module fast; the certify comparison uses the same
 SAMPLES = ["--samples", "1024", "--verify-samples", "2048", "--seed", "3"]
@@ -75,7 +77,7 @@ def test_terminal_output_ends_with_table_and_paths(run):
     assert "true local" in out and "optimized" in out and "NOT a valid bound" in out
     for s in SETS:
         assert re.search(rf"^{s}\s+\d", out, re.M), s
-    tail = out[out.index("wrote:"):]
+    tail = out[out.index("wrote:") :]
     for name in ["rates.json", "claims.json", "report.md", "report.html", *FIGURES]:
         assert str(run["dir"] / name) in tail, name
     # progress went to stderr, one "done" line per gain set
@@ -93,8 +95,18 @@ def test_rates_json_model_and_sets(run):
     for s in SETS:
         d = r[s]
         assert d["gain_set"]["kp"] == PERA_GAIN_SETS[s]["kp"] and d["gain_set"]["ki"] == PERA_GAIN_SETS[s]["ki"]
-        for key in ("true_local_rate", "empirical_rate", "paper_rate", "corrected_rate", "sharp_rate",
-                    "optimized_rate", "certified_rate", "certificates", "region", "samples_checked"):
+        for key in (
+            "true_local_rate",
+            "empirical_rate",
+            "paper_rate",
+            "corrected_rate",
+            "sharp_rate",
+            "optimized_rate",
+            "certified_rate",
+            "certificates",
+            "region",
+            "samples_checked",
+        ):
             assert key in d, (s, key)
         assert d["certificates"]["paper"]["valid"] is False
         # no valid certificate exceeds the true rate; every one is positive
@@ -123,12 +135,26 @@ def test_rates_agree_with_certify(run):
     cl = run["result"].sets["S1"].closed_loop
     ref = pbctune.certify(cl, n_samples=1024, n_verify=2048, seed=3).to_dict()
     got = run["rates"]["S1"]
-    for key in ("true_local_rate", "empirical_rate", "paper_rate", "corrected_rate", "sharp_rate", "optimized_rate",
-                "certified_rate", "epsilon", "envelope_constant", "beta_min", "beta_max", "mu", "samples_checked"):
+    for key in (
+        "true_local_rate",
+        "empirical_rate",
+        "paper_rate",
+        "corrected_rate",
+        "sharp_rate",
+        "optimized_rate",
+        "certified_rate",
+        "epsilon",
+        "envelope_constant",
+        "beta_min",
+        "beta_max",
+        "mu",
+        "samples_checked",
+    ):
         assert got[key] == pytest.approx(ref[key], rel=1e-9, abs=1e-300), key
     assert got["region"] == ref["region"]
-    assert got["certificates"]["optimized"]["level"] == pytest.approx(ref["certificates"]["optimized"]["level"],
-                                                                      rel=1e-9)
+    assert got["certificates"]["optimized"]["level"] == pytest.approx(
+        ref["certificates"]["optimized"]["level"], rel=1e-9
+    )
 
 
 def test_true_rates_match_the_linearization(run):
@@ -200,8 +226,15 @@ def test_claims_in_the_model_errata_e11(run):
 # ----------------------------------------------------------------------------- the report
 def test_report_markdown(run):
     md = (run["dir"] / "report.md").read_text()
-    for heading in ("## The model", "## The gains (Table 1)", "## Rates", "## Per-joint rates",
-                    "## The claims of Section 5", "## Figures", "## Errata that change the numbers"):
+    for heading in (
+        "## The model",
+        "## The gains (Table 1)",
+        "## Rates",
+        "## Per-joint rates",
+        "## The claims of Section 5",
+        "## Figures",
+        "## Errata that change the numbers",
+    ):
         assert heading in md, heading
     assert pbctune.models.PERA_INERTIA_ASSUMPTION.format(I1=0.03, I2=0.016, I3=0.006) in md
     assert "not a valid bound" in md and "E7" in md and "E11" in md
@@ -278,8 +311,14 @@ def test_joint_empirical_rate_on_a_known_signal():
     qs = np.array([1.0, -0.5, 0.2])
     q = qs + np.stack([e1, e2, e3], axis=1)
     x = np.concatenate([q, np.zeros_like(q)], axis=1)[None]
-    sim = SimulationResult(t=t, x=x, u=np.zeros((1, len(t), 3)), Hd=np.zeros((1, len(t))),
-                           x_star=np.concatenate([qs, np.zeros(3)]), field="plant")
+    sim = SimulationResult(
+        t=t,
+        x=x,
+        u=np.zeros((1, len(t), 3)),
+        Hd=np.zeros((1, len(t))),
+        x_star=np.concatenate([qs, np.zeros(3)]),
+        field="plant",
+    )
     r = joint_empirical_rates(sim)
     np.testing.assert_allclose(r, [5.0, 3.0, 7.0], rtol=0.02)
     env = _tail_envelope(np.abs(e1))
@@ -302,15 +341,18 @@ def test_subcommand_help(cmd):
     assert "--out" in out and "--t" in out
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (["reproduce", "--inertia", "1,2"], "--inertia"),
-    (["reproduce", "--inertia", "0.03,-0.016,0.006"], "positive"),
-    (["reproduce", "--q0", "a,b,c"], "--q0"),
-    (["reproduce", "--t", "-1"], "--t"),
-    (["reproduce", "--samples", "0"], "--samples"),
-    (["simulate", "--model", "pendulum", "--x0", "1,2,3"], "--x0"),
-    (["simulate", "--model", "pendulum", "--t", "0"], "--t"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["reproduce", "--inertia", "1,2"], "--inertia"),
+        (["reproduce", "--inertia", "0.03,-0.016,0.006"], "positive"),
+        (["reproduce", "--q0", "a,b,c"], "--q0"),
+        (["reproduce", "--t", "-1"], "--t"),
+        (["reproduce", "--samples", "0"], "--samples"),
+        (["simulate", "--model", "pendulum", "--x0", "1,2,3"], "--x0"),
+        (["simulate", "--model", "pendulum", "--t", "0"], "--t"),
+    ],
+)
 def test_bad_input_exits_2(argv, fragment, tmp_path):
     rc, _, err = _main(argv + ["--out", str(tmp_path), "--quiet"])
     assert rc == 2
@@ -318,8 +360,28 @@ def test_bad_input_exits_2(argv, fragment, tmp_path):
 
 
 def test_simulate_writes_csv_and_figure(tmp_path):
-    rc, out, err = _main(["simulate", "--model", "pendulum", "--kp", "1", "--ki", "10", "--x0", "0.8,0.2",
-                          "--t", "3", "--points", "301", "--solver", "tsit5", "--out", str(tmp_path), "--quiet"])
+    rc, out, err = _main(
+        [
+            "simulate",
+            "--model",
+            "pendulum",
+            "--kp",
+            "1",
+            "--ki",
+            "10",
+            "--x0",
+            "0.8,0.2",
+            "--t",
+            "3",
+            "--points",
+            "301",
+            "--solver",
+            "tsit5",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ]
+    )
     assert rc == 0, err
     csv = tmp_path / "simulation_pendulum.csv"
     png = tmp_path / "simulation_pendulum.png"

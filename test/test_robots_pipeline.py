@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("pinocchio", reason="the robots extra is not installed: pip install 'pbctune[robots]'")
 
 import pbctune as pb  # noqa: E402
-from pbctune._cli_models import MODELS  # noqa: E402
+from pbctune.cli._registry import MODELS  # noqa: E402
 
 
 def _closed_loop(name):
@@ -63,11 +63,25 @@ def test_panda_pipeline():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["ur5", "panda"])
 def test_cli_certify_robot(capsys, name):
-    from pbctune import cli
+    from pbctune.cli._main import _main as cli
 
     n = 6 if name == "ur5" else 7
-    rc = cli.main(["certify", "--model", name, "--kp", ",".join(["20"] * n), "--ki", ",".join(["400"] * n),
-                   "--samples", "1024", "--verify-samples", "2048", "--json"])
+    rc = cli.main(
+        [
+            "certify",
+            "--model",
+            name,
+            "--kp",
+            ",".join(["20"] * n),
+            "--ki",
+            ",".join(["400"] * n),
+            "--samples",
+            "1024",
+            "--verify-samples",
+            "2048",
+            "--json",
+        ]
+    )
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
     assert d["optimized_rate"] <= d["true_local_rate"] * (1 + 1e-9)

@@ -15,10 +15,23 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from conftest import (
+    GAINS,
+    KD_DIAG,
+    KD_FULL,
+    N_POINTS,
+    PELICAN_KD_FULL,
+    PERA_Q_STAR,
+    batch,
+    batch_loop_quantities,
+    flex_loop,
+    pelican_loop,
+    pera_loop,
+    random_states,
+    rel_rows,
+)
 from pbctune import MechanicalSystem, ModelError, PbcError, pid_pbc, simulate
-from pbctune._simulate import PIDPlantField, closed_loop_field, describe_field
-from conftest import (GAINS, KD_DIAG, KD_FULL, N_POINTS, PELICAN_KD_FULL, PERA_Q_STAR, batch,
-                      batch_loop_quantities, flex_loop, pelican_loop, pera_loop, random_states, rel_rows)
+from pbctune._simulate._field import PIDPlantField, closed_loop_field, describe_field
 
 
 # ------------------------------------------------------------------ fast path
@@ -185,8 +198,9 @@ def test_bad_inputs_raise_clear_errors():
 @pytest.fixture(scope="module")
 def sqrt_loop():
     """1-DoF loop whose potential has no real gradient for |q| > 1.2 (NaN from the model)."""
-    sysm = MechanicalSystem(M=lambda q: jnp.eye(1) * 0.5, U=lambda q: 1.2 - jnp.sqrt(1.44 - q[0] ** 2), n=1,
-                            q_check=[[0.0], [0.5]])
+    sysm = MechanicalSystem(
+        M=lambda q: jnp.eye(1) * 0.5, U=lambda q: 1.2 - jnp.sqrt(1.44 - q[0] ** 2), n=1, q_check=[[0.0], [0.5]]
+    )
     return pid_pbc(sysm, kp=1.0, ki=1.0, q_star=[0.0])
 
 

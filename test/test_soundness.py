@@ -95,7 +95,6 @@ def test_soundness_random_gains(k, seed, full, with_kd):
 
 @pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(k=st.integers(0, N_STRUCTURES - 1), seed=st.integers(0, 2**31 - 1), full=st.booleans(),
-       with_kd=st.booleans())
+@given(k=st.integers(0, N_STRUCTURES - 1), seed=st.integers(0, 2**31 - 1), full=st.booleans(), with_kd=st.booleans())
 def test_soundness_random_systems_slow(k, seed, full, with_kd):
     _check(k, seed, full, with_kd, N_STRUCTURES)

@@ -46,8 +46,9 @@ def test_H_gradient_and_passive_output_equal_closed_forms():
         gU = np.array([g1 * np.cos(q[0]) + g2 * np.cos(q[0] + q[1]), g2 * np.cos(q[0] + q[1])])
         grad_q = gU - 0.5 * np.array([0.0, v @ dM1 @ v])
         gq, gp = sysm.grad_H(jnp.asarray(q), jnp.asarray(p))
-        np.testing.assert_allclose(float(sysm.H(q, p)), 0.5 * p @ v + g1 * np.sin(q[0]) + g2 * np.sin(q[0] + q[1]),
-                                   rtol=1e-13)
+        np.testing.assert_allclose(
+            float(sysm.H(q, p)), 0.5 * p @ v + g1 * np.sin(q[0]) + g2 * np.sin(q[0] + q[1]), rtol=1e-13
+        )
         np.testing.assert_allclose(np.asarray(gq), grad_q, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(np.asarray(gp), v, rtol=1e-12)
         np.testing.assert_allclose(np.asarray(sysm.y(q, p)), v, rtol=1e-12)
@@ -60,8 +61,7 @@ def test_equilibrium_gradient_vanishes_and_hessian_34_is_positive_definite(case)
     elif case == "pera-35":
         cl = pera_loop("S3", gravity_compensation=True)
     elif case == "pelican-kd":
-        cl = pid_pbc(pelican(), [3.0, 1.0], [[40.0, 5.0], [5.0, 20.0]], kd=[[0.3, 0.1], [0.1, 0.2]],
-                     q_star=[0.3, -0.6])
+        cl = pid_pbc(pelican(), [3.0, 1.0], [[40.0, 5.0], [5.0, 20.0]], kd=[[0.3, 0.1], [0.1, 0.2]], q_star=[0.3, -0.6])
     else:
         cl = pid_pbc(flexible_joint(), 0.5, 4.0, q_star=FLEX_Q_STAR)
     n = cl.n
@@ -93,10 +93,11 @@ def test_condition_23_is_checked_on_the_full_hessian():
 
 
 def test_model_errors_name_the_problem():
-    ok_U = lambda q: jnp.sum(q ** 2)  # noqa: E731
+    ok_U = lambda q: jnp.sum(q**2)  # noqa: E731
     with pytest.raises(ModelError, match="not positive definite at q ="):
-        MechanicalSystem(lambda q: jnp.array([[1.0, 0.0], [0.0, jnp.cos(q[0])]]), ok_U, 2,
-                         q_check=[[0.0, 0.0], [3.0, 0.0]])
+        MechanicalSystem(
+            lambda q: jnp.array([[1.0, 0.0], [0.0, jnp.cos(q[0])]]), ok_U, 2, q_check=[[0.0, 0.0], [3.0, 0.0]]
+        )
     with pytest.raises(ModelError, match="not symmetric"):
         MechanicalSystem(lambda q: jnp.array([[1.0, 0.5], [0.0, 1.0]]), ok_U, 2)
     with pytest.raises(ModelError, match="NaN or inf at q ="):

@@ -19,8 +19,13 @@ matplotlib.use("Agg")
 
 import pbctune  # noqa: E402
 from pbctune import GainError, PbcError, certify, local_rate, pid_pbc  # noqa: E402
-from pbctune import _tuning as tu  # noqa: E402
-from pbctune.cli import main as cli_main  # noqa: E402
+from pbctune._tune._certified import _REDUCED_CERTIFY  # noqa: E402
+from pbctune._tune._gain_space import GUIDELINE, gain_space  # noqa: E402
+from pbctune._tune._rate_map import rate_map  # noqa: E402
+from pbctune._tune._search import synthesize  # noqa: E402
+from pbctune._tune._sensitivities import sensitivities  # noqa: E402
+from pbctune._util._parse import parse_range  # noqa: E402
+from pbctune.cli._main import main as cli_main  # noqa: E402
 from pbctune.models import ball_and_beam, ball_and_beam_ida_pbc, inertia_wheel_pendulum, iwp_ida_pbc, pera  # noqa: E402
 
 Q_STAR = [-1.8, 1.57, 0.78]
@@ -41,7 +46,7 @@ def s1(arm):
 @pytest.fixture(scope="module")
 def synthesized(s1):
     """PERA, certified target 15 1/s, default settings (one synthesis shared by several tests)."""
-    return tu.synthesize(s1, 15.0)
+    return synthesize(s1, 15.0)
 
 
 def _pid(arm, kp, ki, kd=None):
@@ -50,37 +55,45 @@ def _pid(arm, kp, ki, kd=None):
 
 # ------------------------------------------------------------------ names and ranges
 def test_gain_names_and_input_errors(s1):
-    sp = tu.gain_space(s1)
+    sp = gain_space(s1)
     assert sp.names[:3] == ("kp1", "kp2", "kp3") and "kp13" in sp.names and "kd3" in sp.names
     assert sp.index("KP2") == 1
     np.testing.assert_allclose(sp.base[[sp.index(n) for n in ("kp1", "kp2", "kp3")]], S1["kp"])
     with pytest.raises(GainError, match="unknown gain 'kp7'.*kp1..kp3"):
         sp.index("kp7")
     with pytest.raises(GainError, match="unknown gain"):
-        tu.rate_map(s1, "ki0", [1.0, 2.0], certify_points=0)
-    for bad, pat in (("40:0.5", "0 < lo < hi"), ("0:4", "0 < lo < hi"), ("abc", "lo:hi"), ("1:2:3", "lo:hi"),
-                     ("1:inf", "finite")):
+        rate_map(s1, "ki0", [1.0, 2.0], certify_points=0)
+    for bad, pat in (
+        ("40:0.5", "0 < lo < hi"),
+        ("0:4", "0 < lo < hi"),
+        ("abc", "lo:hi"),
+        ("1:2:3", "lo:hi"),
+        ("1:inf", "finite"),
+    ):
         with pytest.raises(PbcError, match=pat):
-            tu.parse_range(bad)
-    assert tu.parse_range("-0.2:-0.1", positive=False) == (-0.2, -0.1)
+            parse_range(bad)
+    assert parse_range("-0.2:-0.1", positive=False) == (-0.2, -0.1)
     assert sp.is_signed("kp12") and not sp.is_signed("kp2")
     for bad in (0.0, -3.0, float("nan"), "fast"):
         with pytest.raises(PbcError, match="target rate"):
-            tu.synthesize(s1, bad)
+            synthesize(s1, bad)
     with pytest.raises(GainError, match="K_I must be positive definite"):
         sp.closed_loop(sp.theta(ki1=0.0))
 
 
 # ------------------------------------------------------------------ true local rates
 def test_batched_rates_equal_local_rate_of_public_closed_loops(arm, s1):
-    sp = tu.gain_space(s1)
-    designs = [S1, dict(kp=[5.0, 15.0, 20.0], ki=[200.0, 250.0, 200.0]), S3,
-               dict(kp=[[5.0, 0.5, 0.0], [0.5, 15.0, 0.0], [0.0, 0.0, 20.0]], ki=[200.0, 250.0, 350.0],
-                    kd=[0.0, 0.01, 0.002])]
+    sp = gain_space(s1)
+    designs = [
+        S1,
+        dict(kp=[5.0, 15.0, 20.0], ki=[200.0, 250.0, 200.0]),
+        S3,
+        dict(kp=[[5.0, 0.5, 0.0], [0.5, 15.0, 0.0], [0.0, 0.0, 20.0]], ki=[200.0, 250.0, 350.0], kd=[0.0, 0.01, 0.002]),
+    ]
     T, ref = [], []
     for d in designs:
         cl = _pid(arm, d["kp"], d["ki"], d.get("kd"))
-        T.append(tu.gain_space(cl).base)
+        T.append(gain_space(cl).base)
         ref.append(local_rate(cl))
     np.testing.assert_allclose(sp.rates(np.array(T)), ref, rtol=1e-10)
     # inadmissible gains give NaN, not an exception
@@ -89,7 +102,7 @@ def test_batched_rates_equal_local_rate_of_public_closed_loops(arm, s1):
 
 def test_linearization_is_the_second_order_form_used_by_the_sdp(arm, s1):
     """Eigenvalues of the autodiff Jacobian = those of (M + K_D) s^2 + K_P s + (grad^2 U + K_I) (law (21), G = I)."""
-    sp = tu.gain_space(s1)
+    sp = gain_space(s1)
     th = sp.theta(kd1=0.02, kd3=0.001, kp12=0.3)
     A = sp.jacobians(th)[0]
     M = sp.matrices(th)
@@ -106,7 +119,7 @@ def test_linearization_is_the_second_order_form_used_by_the_sdp(arm, s1):
 def _fd(arm, base, name, h):
     """Central difference of pbctune.local_rate over closed loops rebuilt by pid_pbc (independent path);
     forward difference for a gain at 0 (K_D >= 0)."""
-    sp = tu.gain_space(base)
+    sp = gain_space(base)
     v = sp.base[sp.index(name)]
     out = []
     for s in (+1, -1):
@@ -119,7 +132,7 @@ def _fd(arm, base, name, h):
 
 
 def test_sensitivities_agree_with_finite_differences(arm, s1):
-    se = tu.sensitivities(s1)
+    se = sensitivities(s1)
     assert se.slow_mode["status"] == "simple real"
     assert se.true_local_rate == pytest.approx(local_rate(s1), rel=1e-12)
     rows = {r["gain"]: r for r in se.rows}
@@ -138,7 +151,7 @@ def test_sensitivities_agree_with_finite_differences(arm, s1):
 def test_sensitivity_of_a_complex_pair(arm):
     """S3: joint 2 underdamped (K_P2 = 1), rate = K_P2 / (2 m22): one derivative for the pair."""
     cl = _pid(arm, S3["kp"], S3["ki"])
-    se = tu.sensitivities(cl, gains=["kp2", "ki2"])
+    se = sensitivities(cl, gains=["kp2", "ki2"])
     assert se.slow_mode["status"] == "complex pair"
     rows = {r["gain"]: r for r in se.rows}
     m22 = float(np.asarray(arm.M(np.asarray(Q_STAR)))[1, 1])
@@ -153,7 +166,7 @@ def test_sensitivity_at_a_tied_slow_mode_gives_one_sided_derivatives(arm, s1):
     m22 = float(np.asarray(arm.M(np.asarray(Q_STAR)))[1, 1])
     kp2 = 2 * m22 * local_rate(s1)
     cl = _pid(arm, [5.0, kp2, 20.0], S1["ki"])
-    se = tu.sensitivities(cl, gains=["kp2"])
+    se = sensitivities(cl, gains=["kp2"])
     assert se.slow_mode["status"] == "tied" and se.slow_mode["multiplicity"] == 2
     r = se.rows[0]
     h = 1e-5
@@ -168,7 +181,7 @@ def test_sensitivity_at_a_tied_slow_mode_gives_one_sided_derivatives(arm, s1):
 # ------------------------------------------------------------------ rate maps
 def test_rate_map_pera_kp2_shows_what_the_guideline_misses(arm, s1, tmp_path):
     v = np.linspace(0.5, 40.0, 41)
-    rm = tu.rate_map(s1, "kp2", v, certify_points=2)
+    rm = rate_map(s1, "kp2", v, certify_points=2)
     # true rates = local_rate of the public closed loops
     for k in (0, 20, 40):
         assert rm.true_rate[k] == pytest.approx(local_rate(_pid(arm, [5.0, v[k], 20.0], S1["ki"])), rel=1e-10)
@@ -201,9 +214,9 @@ def test_rate_map_pera_kp2_shows_what_the_guideline_misses(arm, s1, tmp_path):
 
 def test_rate_map_2d_heat_map(s1, tmp_path):
     v0, v1 = np.linspace(1.0, 40.0, 7), np.linspace(20.0, 500.0, 6)
-    rm = tu.rate_map(s1, ("kp3", "ki3"), (v0, v1), certify_points=0)
+    rm = rate_map(s1, ("kp3", "ki3"), (v0, v1), certify_points=0)
     assert rm.true_rate.shape == (7, 6) and rm.guideline_misses().shape == (7, 6)
-    sp = tu.gain_space(s1)
+    sp = gain_space(s1)
     np.testing.assert_allclose(rm.true_rate[3, 2], sp.rate(sp.theta(kp3=v0[3], ki3=v1[2])), rtol=1e-12)
     # large K_P3 with small K_I3 is overdamped: the guideline's direction (+kp3, +ki3) lowers the rate somewhere
     assert rm.guideline_misses().any() and not rm.guideline_misses().all()
@@ -237,7 +250,7 @@ def test_synthesized_gains_are_certified_independently(synthesized, arm):
 
 
 def test_local_target_is_cheaper_and_reaches_the_true_rate(s1, synthesized):
-    res = tu.synthesize(s1, 15.0, certified=False, simulate=False, certify_kw=tu._REDUCED_CERTIFY)
+    res = synthesize(s1, 15.0, certified=False, simulate=False, certify_kw=_REDUCED_CERTIFY)
     assert res.feasible and res.true_local_rate >= 15.0
     assert local_rate(res.closed_loop) >= 15.0
     # the certified design pays for its pole separation; the local one is critically damped
@@ -246,16 +259,16 @@ def test_local_target_is_cheaper_and_reaches_the_true_rate(s1, synthesized):
 
 
 def test_full_symmetric_gains(s1):
-    res = tu.synthesize(s1, 12.0, certified=False, structure="full", cost="trace", simulate=False,
-                        certify_kw=tu._REDUCED_CERTIFY)
+    res = synthesize(
+        s1, 12.0, certified=False, structure="full", cost="trace", simulate=False, certify_kw=_REDUCED_CERTIFY
+    )
     assert res.feasible and local_rate(res.closed_loop) >= 12.0
     for K in (res.kp, res.ki):
         assert np.allclose(K, K.T) and np.linalg.eigvalsh(K).min() >= -1e-12
 
 
 def test_infeasible_target_reports_the_best_reachable_rate(arm, s1):
-    res = tu.synthesize(s1, 15.0, certified=False, bounds={"kp": (0.0, 1.0)}, simulate=False,
-                        certify_kw=tu._REDUCED_CERTIFY)
+    res = synthesize(s1, 15.0, certified=False, bounds={"kp": (0.0, 1.0)}, simulate=False, certify_kw=_REDUCED_CERTIFY)
     assert not res.feasible
     assert "INFEASIBLE" in res.message and "best reachable true local rate" in res.message
     best = res.best_reachable["true_local_rate"]
@@ -278,8 +291,9 @@ def test_cli_tune_json_and_infeasible(capsys):
     assert np.asarray(d["kp"]).shape == (1, 1) and np.asarray(d["ki"]).shape == (1, 1)
     assert d["certified_rate"] >= 5.0 and d["true_local_rate"] >= d["certified_rate"]
     # K_P <= 1 caps the rate of the pendulum (M = m l^2 = 0.25) at K_P / (2 M) = 2 1/s
-    rc = cli_main(["tune", "--model", "pendulum", "--rate", "5", "--local", "--kp-max", "1", "--no-simulate", "--json",
-                   "--quiet"])
+    rc = cli_main(
+        ["tune", "--model", "pendulum", "--rate", "5", "--local", "--kp-max", "1", "--no-simulate", "--json", "--quiet"]
+    )
     d = json.loads(capsys.readouterr().out)
     assert rc == 1 and d["feasible"] is False and "INFEASIBLE" in d["message"]
     assert d["best_reachable"]["true_local_rate"] == pytest.approx(2.0, rel=1e-4)
@@ -295,14 +309,34 @@ def test_cli_input_errors(capsys, tmp_path):
     for bad in ("40:0.5", "0:40", "0.5-40"):
         assert cli_main(["ratemap", "--model", "pera", "--gain", "kp2", "--range", bad, "--out", str(tmp_path)]) == 2
         assert "--range" in capsys.readouterr().err
-    assert cli_main(["ratemap", "--model", "pera", "--gain", "kp2", "--range", "1:4", "--gain2", "ki2",
-                     "--out", str(tmp_path)]) == 2
+    assert (
+        cli_main(
+            ["ratemap", "--model", "pera", "--gain", "kp2", "--range", "1:4", "--gain2", "ki2", "--out", str(tmp_path)]
+        )
+        == 2
+    )
     assert "--range2" in capsys.readouterr().err
 
 
 def test_cli_ratemap_writes_figure_and_data(tmp_path, capsys):
-    rc = cli_main(["ratemap", "--model", "pendulum", "--gain", "kp", "--range", "0.5:40", "--points", "9",
-                   "--certify-points", "0", "--out", str(tmp_path), "--quiet"])
+    rc = cli_main(
+        [
+            "ratemap",
+            "--model",
+            "pendulum",
+            "--gain",
+            "kp",
+            "--range",
+            "0.5:40",
+            "--points",
+            "9",
+            "--certify-points",
+            "0",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert "guideline misses" in out and "overdamped regime raising kp1 lowers it" in out
@@ -318,8 +352,9 @@ def test_cli_pera_commands_of_the_brief(tmp_path, capsys):
     rc = cli_main(["tune", "--model", "pera", "--rate", "15", "--json", "--quiet"])
     d = json.loads(capsys.readouterr().out)
     assert rc == 0 and d["feasible"] and d["certified_rate"] >= 15.0 and np.asarray(d["kd"]).shape == (3, 3)
-    rc = cli_main(["ratemap", "--model", "pera", "--gain", "kp2", "--range", "0.5:40", "--out", str(tmp_path),
-                   "--quiet"])
+    rc = cli_main(
+        ["ratemap", "--model", "pera", "--gain", "kp2", "--range", "0.5:40", "--out", str(tmp_path), "--quiet"]
+    )
     assert rc == 0 and "overdamped regime raising kp2 lowers it" in capsys.readouterr().out
     assert (tmp_path / "ratemap_kp2.png").exists()
 
@@ -345,13 +380,13 @@ def test_ida_gain_space_matches_the_published_designs(which):
         cl = ball_and_beam_ida_pbc(system)
         new = dict(kv=1.5, kp=0.7, K=1.3)
         ref = ball_and_beam_ida_pbc(system, **new)
-    sp = tu.gain_space(cl)
+    sp = gain_space(cl)
     assert set(new) == set(sp.names)
     r_base, r_new = local_rate(cl), local_rate(ref)  # the public designs, through pbctune.local_rate
     assert sp.rate() == pytest.approx(r_base, rel=1e-10)
     assert sp.rate(sp.theta(**new)) == pytest.approx(r_new, rel=1e-10)
     se = sp.at(sp.theta(**new))
-    s = tu.sensitivities(se, full=True)
+    s = sensitivities(se, full=True)
     for r in s.rows:
         assert r["d_true"] == pytest.approx(r["d_true_fd"], rel=1e-4, abs=1e-7)
     with pytest.raises(GainError, match="unknown gain"):
@@ -362,7 +397,7 @@ def test_ida_gain_space_matches_the_published_designs(which):
 def test_ida_synthesis_local_target():
     system = inertia_wheel_pendulum(damping=[1e-3, 1e-3])
     cl = iwp_ida_pbc(system)
-    res = tu.synthesize(cl, 2.5, certified=False, simulate=False, certify_kw=tu._REDUCED_CERTIFY)
+    res = synthesize(cl, 2.5, certified=False, simulate=False, certify_kw=_REDUCED_CERTIFY)
     assert res.feasible and res.method.startswith("search")
     g = res.gains
     with jax.disable_jit():
@@ -372,7 +407,7 @@ def test_ida_synthesis_local_target():
 
 @pytest.mark.slow
 def test_torque_limit_is_met_in_simulation(s1):
-    res = tu.synthesize(s1, 8.0, certified=False, torque_limit=2.0)
+    res = synthesize(s1, 8.0, certified=False, torque_limit=2.0)
     assert res.feasible
     assert np.all(np.asarray(res.check["peak_torque"]) <= 2.0 * (1 + 1e-9))
     assert local_rate(res.closed_loop) >= 8.0
@@ -384,7 +419,7 @@ def test_certified_sensitivities_by_finite_differences(arm):
     # finite difference stay on one mode. (At S1 the q2 and q3 modes are 0.4 % apart and the true rate has a
     # kink at K_P3 ~ 19.8, inside the step.)
     s2 = _pid(arm, [5.0, 15.0, 20.0], [200.0, 250.0, 200.0])
-    se = tu.sensitivities(s2, gains=["kp3", "ki3"], certified=True)
+    se = sensitivities(s2, gains=["kp3", "ki3"], certified=True)
     rows = {r["gain"]: r for r in se.rows}
     # the certified rate tracks the true rate here (99.99 %): its derivative has the same sign and size
     for g in ("kp3", "ki3"):
@@ -393,7 +428,15 @@ def test_certified_sensitivities_by_finite_differences(arm):
 
 
 def test_exports_exist():
-    for name in ("rate_map", "RateMap", "sensitivities", "Sensitivities", "synthesize", "Synthesis", "GainSpace",
-                 "gain_space"):
-        assert name in pbctune.__all__ and getattr(pbctune, name) is getattr(tu, name)
-    assert set(tu.GUIDELINE) >= {"kp", "ki", "kd", "kv"}
+    for name in (
+        "rate_map",
+        "RateMap",
+        "sensitivities",
+        "Sensitivities",
+        "synthesize",
+        "Synthesis",
+        "GainSpace",
+        "gain_space",
+    ):
+        assert name in pbctune.__all__ and getattr(pbctune, name) is getattr(pbctune._tune, name)
+    assert set(GUIDELINE) >= {"kp", "ki", "kd", "kv"}

@@ -15,8 +15,14 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from pbctune import GainError, MatchingError, ModelError, ida_pbc, local_rate, matching_residuals
-from pbctune.models._underactuated import (IWP_DEFAULTS, IWP_DESIGN_DEFAULTS, ball_and_beam,
-                                           ball_and_beam_ida_pbc, inertia_wheel_pendulum, iwp_ida_pbc)
+from pbctune.models._underactuated import (
+    IWP_DEFAULTS,
+    IWP_DESIGN_DEFAULTS,
+    ball_and_beam,
+    ball_and_beam_ida_pbc,
+    inertia_wheel_pendulum,
+    iwp_ida_pbc,
+)
 
 # name -> (model builder, design, damping); the damping satisfies (38) in both damped cases
 CASES = {
@@ -70,8 +76,10 @@ def test_proposition1_Hd_minimum_and_structure(name):
     q, p = _states(seed=4)
     x = jnp.asarray(np.hstack([q, p]))
 
-    plant, target, J, Db = (np.asarray(a) for a in jax.vmap(
-        lambda y: (cl.plant_field(y), cl.field(y), ctrl.J(y[:2], y[2:]), ctrl.Dbar(y[:2], y[2:])))(x))
+    plant, target, J, Db = (
+        np.asarray(a)
+        for a in jax.vmap(lambda y: (cl.plant_field(y), cl.field(y), ctrl.J(y[:2], y[2:]), ctrl.Dbar(y[:2], y[2:])))(x)
+    )
     # gradient of H_d at (q*, 0) and its Hessian by central differences of the (autodiff) gradient
     h = 1e-5
     xs = np.asarray(cl.x_star)
@@ -132,8 +140,9 @@ def test_Hd_nonincreasing_along_trajectory(name):
         return np.append(np.asarray(fx), float(d))
 
     x0 = np.array([0.3, -0.2, 0.01, -0.02]) if name.startswith("iwp") else np.array([0.3, -0.2, 0.1, -0.1])
-    sol = solve_ivp(rhs, (0.0, 3.0), np.append(x0, 0.0), method="DOP853", rtol=1e-10, atol=1e-12,
-                    t_eval=np.linspace(0.0, 3.0, 151))
+    sol = solve_ivp(
+        rhs, (0.0, 3.0), np.append(x0, 0.0), method="DOP853", rtol=1e-10, atol=1e-12, t_eval=np.linspace(0.0, 3.0, 151)
+    )
     assert sol.success
     H = np.array([float(f(jnp.asarray(y))[2]) for y in sol.y[:4].T])
     assert np.all(np.diff(H) <= 1e-9 * H[0])

@@ -17,10 +17,24 @@ jax.config.update("jax_enable_x64", True)
 G0 = 9.81
 
 # ------------------------------------------------------------------ helpers
-ARM = dict(h=0.3, l1=0.7, lc1=0.35, m1=1.3, I1=0.021, l2=0.55, lc2=0.2, m2=0.9,
-           Ixx2=0.004, Iyy2=0.017, Izz2=0.015, th=0.3, m3=0.25)
+ARM = dict(
+    h=0.3,
+    l1=0.7,
+    lc1=0.35,
+    m1=1.3,
+    I1=0.021,
+    l2=0.55,
+    lc2=0.2,
+    m2=0.9,
+    Ixx2=0.004,
+    Iyy2=0.017,
+    Izz2=0.015,
+    th=0.3,
+    m3=0.25,
+)
 
 
+# fmt: off
 def _inertial(m, xyz="0 0 0", rpy="0 0 0", ixx=0.0, iyy=0.0, izz=0.0, ixy=0.0):
     return (f'<inertial><origin xyz="{xyz}" rpy="{rpy}"/><mass value="{m}"/>'
             f'<inertia ixx="{ixx}" ixy="{ixy}" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/></inertial>')
@@ -48,6 +62,7 @@ def _arm_urdf(payload_joint="fixed", payload_offset=0.0, extra=""):
   {lock}
   {extra}
 </robot>"""
+# fmt: on
 
 
 def _arm_closed_form(q, tip=None):
@@ -61,13 +76,14 @@ def _arm_closed_form(q, tip=None):
     I2 = I2 + a["m2"] * (a["lc2"] - lc2) ** 2 + a["m3"] * (tip - lc2) ** 2
     m1, lc1, l1, I1 = a["m1"], a["lc1"], a["l1"], a["I1"]
     c2 = np.cos(q2)
-    M11 = I1 + I2 + m1 * lc1 ** 2 + m2 * (l1 ** 2 + lc2 ** 2 + 2 * l1 * lc2 * c2)
-    M12 = I2 + m2 * (lc2 ** 2 + l1 * lc2 * c2)
-    M22 = I2 + m2 * lc2 ** 2
+    M11 = I1 + I2 + m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2)
+    M12 = I2 + m2 * (lc2**2 + l1 * lc2 * c2)
+    M22 = I2 + m2 * lc2**2
     M = np.array([[M11, M12], [M12, M22]])
     U = G0 * (m1 * (a["h"] + lc1 * np.sin(q1)) + m2 * (a["h"] + l1 * np.sin(q1) + lc2 * np.sin(q1 + q2)))
-    g = G0 * np.array([m1 * lc1 * np.cos(q1) + m2 * (l1 * np.cos(q1) + lc2 * np.cos(q1 + q2)),
-                       m2 * lc2 * np.cos(q1 + q2)])
+    g = G0 * np.array(
+        [m1 * lc1 * np.cos(q1) + m2 * (l1 * np.cos(q1) + lc2 * np.cos(q1 + q2)), m2 * lc2 * np.cos(q1 + q2)]
+    )
     return M, U, g
 
 
@@ -78,6 +94,7 @@ def _batch(system, derivatives=False):
     """``jit(vmap(q -> (M, U, grad U[, hess U, dM/dq])))``, compiled once per model."""
     key = (system.M_fn, system.U_fn, derivatives)
     if key not in _BATCH:
+
         def one(q):
             out = (system.M(q), system.U(q), system.grad_U(q))
             if derivatives:
@@ -169,7 +186,7 @@ def test_cart_pole_prismatic_and_gravity_vector():
     Q = np.array([(0.0, 0.0), (0.5, 1.0), (-1.2, -2.5)])
     Ms, Us, gs = (np.asarray(x) for x in _batch(cp)(jnp.asarray(Q)))
     for (x, th), Mq, Uq, gq in zip(Q, Ms, Us, gs):
-        M_ref = np.array([[mc + mp, mp * l * np.cos(th)], [mp * l * np.cos(th), mp * l ** 2 + I]])
+        M_ref = np.array([[mc + mp, mp * l * np.cos(th)], [mp * l * np.cos(th), mp * l**2 + I]])
         U_ref = -gx * (mc * x + mp * (x + l * np.sin(th))) - gz * mp * l * np.cos(th)
         g_ref = [-gx * (mc + mp), -gx * mp * l * np.cos(th) + gz * mp * l * np.sin(th)]
         np.testing.assert_allclose(Mq, M_ref, rtol=1e-12, atol=1e-15)
@@ -183,9 +200,11 @@ def test_cart_pole_prismatic_and_gravity_vector():
 
 
 def test_file_path_and_locked_mimic(tmp_path):
-    mimic = ('<link name="f"><inertial><mass value="0.1"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" '
-             'izz="1e-4"/></inertial></link><joint name="fj" type="prismatic"><parent link="payload"/>'
-             '<child link="f"/><axis xyz="0 1 0"/><mimic joint="j2"/></joint>')
+    mimic = (
+        '<link name="f"><inertial><mass value="0.1"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" '
+        'izz="1e-4"/></inertial></link><joint name="fj" type="prismatic"><parent link="payload"/>'
+        '<child link="f"/><axis xyz="0 1 0"/><mimic joint="j2"/></joint>'
+    )
     path = tmp_path / "arm.urdf"
     path.write_text(_arm_urdf(extra=mimic))
     first = from_urdf(path, locked_joints={"fj": 0.0})
@@ -204,8 +223,10 @@ def _err(urdf, match, **kw):
 
 
 def test_error_floating_joint():
-    _err(_arm_urdf().replace('name="j1" type="revolute"', 'name="j1" type="floating"'),
-         "floating-base robots are not supported")
+    _err(
+        _arm_urdf().replace('name="j1" type="revolute"', 'name="j1" type="floating"'),
+        "floating-base robots are not supported",
+    )
 
 
 def test_error_planar_joint():
@@ -213,8 +234,10 @@ def test_error_planar_joint():
 
 
 def test_error_mimic_joint():
-    extra = ('<link name="f"/><joint name="fj" type="prismatic"><parent link="payload"/><child link="f"/>'
-             '<axis xyz="0 1 0"/><mimic joint="j2" multiplier="1"/></joint>')
+    extra = (
+        '<link name="f"/><joint name="fj" type="prismatic"><parent link="payload"/><child link="f"/>'
+        '<axis xyz="0 1 0"/><mimic joint="j2" multiplier="1"/></joint>'
+    )
     _err(_arm_urdf(extra=extra), r"mimic.*locked_joints")
 
 
@@ -225,7 +248,7 @@ def test_error_malformed_xml():
 
 
 def test_error_two_parents_and_loops():
-    extra = ('<joint name="j3" type="fixed"><parent link="world"/><child link="link2"/></joint>')
+    extra = '<joint name="j3" type="fixed"><parent link="world"/><child link="link2"/></joint>'
     _err(_arm_urdf(extra=extra), "two parents")
     loop = """<robot name="r"><link name="a"/><link name="b"/><link name="c"/>
       <joint name="ab" type="fixed"><parent link="a"/><child link="b"/></joint>
@@ -243,7 +266,7 @@ def test_error_missing_inertial_data():
     _err(_arm_urdf().replace(f'<mass value="{ARM["m1"]}"/>', ""), r"link1.*no <mass")
     no_inertia = _arm_urdf().replace('<inertia ixx="0.002"', '<foo ixx="0.002"')
     _err(no_inertia, r"link1.*no <inertia")
-    _err(_arm_urdf().replace('ixx="0.002" ', ''), "lacks attribute ixx")
+    _err(_arm_urdf().replace('ixx="0.002" ', ""), "lacks attribute ixx")
     massless = """<robot name="r"><link name="a"/><link name="b"/>
       <joint name="ab" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/></joint></robot>"""
     _err(massless, r"joint 'ab' moves no mass")
@@ -326,22 +349,32 @@ def _random_tree_urdf(seed=3):
     def inertial():
         A = rng.normal(size=(3, 3))
         Ic = A @ A.T * 0.01 + 0.001 * np.eye(3)
-        return (f'<inertial><origin xyz="{vec(0.2)}" rpy="{vec(1.5)}"/><mass value="{rng.uniform(0.2, 3):.17g}"/>'
-                f'<inertia ixx="{Ic[0, 0]:.17g}" ixy="{Ic[0, 1]:.17g}" ixz="{Ic[0, 2]:.17g}" iyy="{Ic[1, 1]:.17g}" '
-                f'iyz="{Ic[1, 2]:.17g}" izz="{Ic[2, 2]:.17g}"/></inertial>')
+        return (
+            f'<inertial><origin xyz="{vec(0.2)}" rpy="{vec(1.5)}"/><mass value="{rng.uniform(0.2, 3):.17g}"/>'
+            f'<inertia ixx="{Ic[0, 0]:.17g}" ixy="{Ic[0, 1]:.17g}" ixz="{Ic[0, 2]:.17g}" iyy="{Ic[1, 1]:.17g}" '
+            f'iyz="{Ic[1, 2]:.17g}" izz="{Ic[2, 2]:.17g}"/></inertial>'
+        )
 
     # (joint, type, parent, child)
-    edges = [("a", "revolute", "base", "l1"), ("b", "prismatic", "l1", "l2"), ("c", "fixed", "l1", "l3"),
-             ("d", "continuous", "l3", "l4"), ("e", "revolute", "l2", "l5"), ("f", "revolute", "l1", "l6")]
+    edges = [
+        ("a", "revolute", "base", "l1"),
+        ("b", "prismatic", "l1", "l2"),
+        ("c", "fixed", "l1", "l3"),
+        ("d", "continuous", "l3", "l4"),
+        ("e", "revolute", "l2", "l5"),
+        ("f", "revolute", "l1", "l6"),
+    ]
     links = "".join(f'<link name="{name}">{inertial()}</link>' for name in ["base", "l1", "l2", "l3", "l4", "l5", "l6"])
     joints = ""
     for jname, jtype, parent, child in edges:
         axis = rng.normal(size=3)
         limited = jtype in ("revolute", "prismatic")
         limit = '<limit lower="-1.5" upper="1.5" effort="1" velocity="1"/>' if limited else ""
-        joints += (f'<joint name="{jname}" type="{jtype}"><parent link="{parent}"/><child link="{child}"/>'
-                   f'<origin xyz="{vec()}" rpy="{vec(2.0)}"/><axis xyz="{" ".join(f"{v:.17g}" for v in axis)}"/>'
-                   f'{limit}</joint>')
+        joints += (
+            f'<joint name="{jname}" type="{jtype}"><parent link="{parent}"/><child link="{child}"/>'
+            f'<origin xyz="{vec()}" rpy="{vec(2.0)}"/><axis xyz="{" ".join(f"{v:.17g}" for v in axis)}"/>'
+            f"{limit}</joint>"
+        )
     return f'<robot name="tree">{links}{joints}</robot>'
 
 
@@ -361,7 +394,7 @@ def test_branched_tree_vs_pinocchio():
     for q, Mq, gq in zip(Q, Ms, gs):
         qp = np.empty(model.nq)
         for jm, qk in zip(joints, q):
-            qp[jm.idx_q: jm.idx_q + jm.nq] = [np.cos(qk), np.sin(qk)] if jm.nq == 2 else [qk]  # continuous: (cos, sin)
+            qp[jm.idx_q : jm.idx_q + jm.nq] = [np.cos(qk), np.sin(qk)] if jm.nq == 2 else [qk]  # continuous: (cos, sin)
         Mp = pin.crba(model, data, qp)
         Mp = (np.triu(Mp) + np.triu(Mp, 1).T)[np.ix_(perm, perm)]
         gp = pin.computeGeneralizedGravity(model, data, qp)[perm]

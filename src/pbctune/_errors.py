@@ -2,11 +2,28 @@
 
 from __future__ import annotations
 
-__all__ = ["PbcError", "ModelError", "GainError", "EquilibriumError", "CertificateError", "MatchingError"]
+__all__ = [
+    "PbcError",
+    "InputError",
+    "OptionError",
+    "ModelError",
+    "GainError",
+    "EquilibriumError",
+    "CertificateError",
+    "MatchingError",
+]
 
 
 class PbcError(ValueError):
     """Base class of pbctune's input and certification errors."""
+
+
+class InputError(PbcError, TypeError):
+    """An argument has the wrong type, shape or value (also a `TypeError`, for code that expects one)."""
+
+
+class OptionError(InputError):
+    """A named option (a string choice such as ``phi``, ``structure``, ``solver``) is not one of its choices."""
 
 
 class ModelError(PbcError):

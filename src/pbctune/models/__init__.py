@@ -7,11 +7,25 @@ benchmarks with their IDA-PBC designs (`inertia_wheel_pendulum`,
 
 from ._classic import PERA_INERTIA_ASSUMPTION, pelican, pendulum, pera
 from ._robots import pinocchio_model, robot, robot_urdf_path
-from ._underactuated import ball_and_beam, ball_and_beam_ida_pbc, inertia_wheel_pendulum, iwp_ida_pbc
+from ._underactuated import (
+    ball_and_beam,
+    ball_and_beam_ida_pbc,
+    inertia_wheel_pendulum,
+    iwp_ida_pbc,
+)
 from ._urdf import from_urdf
 
 __all__ = [
-    "pera", "pendulum", "pelican", "PERA_INERTIA_ASSUMPTION",
-    "inertia_wheel_pendulum", "iwp_ida_pbc", "ball_and_beam", "ball_and_beam_ida_pbc",
-    "from_urdf", "robot", "robot_urdf_path", "pinocchio_model",
+    "pera",
+    "pendulum",
+    "pelican",
+    "PERA_INERTIA_ASSUMPTION",
+    "inertia_wheel_pendulum",
+    "iwp_ida_pbc",
+    "ball_and_beam",
+    "ball_and_beam_ida_pbc",
+    "from_urdf",
+    "robot",
+    "robot_urdf_path",
+    "pinocchio_model",
 ]

@@ -7,7 +7,8 @@ import functools
 import jax.numpy as jnp
 import numpy as np
 
-from .._system import MechanicalSystem
+from .._errors import InputError
+from .._loop._system import MechanicalSystem
 
 __all__ = ["pera", "pendulum", "pelican", "PERA_DEFAULTS", "PELICAN_DEFAULTS", "PENDULUM_DEFAULTS"]
 
@@ -19,10 +20,20 @@ PERA_DEFAULTS = {"I1": 0.03, "I2": 0.016, "I3": 0.006, "m2": 1.0, "dc2": 0.16, "
 PERA_INERTIA_ASSUMPTION = (
     "The paper omits the PERA inertias I1, I2, I3 (its footnote 3). pbctune assumes I1 = {I1}, I2 = {I2}, "
     "I3 = {I3} kg m^2 (default estimate from the link masses and the reflected inertia of the geared motors; "
-    "override with --inertia). Rates depend on them.")
+    "override with --inertia). Rates depend on them."
+)
 
-PELICAN_DEFAULTS = {"l1": 0.26, "l2": 0.26, "lc1": 0.0983, "lc2": 0.0229, "m1": 6.5225, "m2": 2.0458,
-                    "I1": 0.1213, "I2": 0.01616, "g": 9.81}
+PELICAN_DEFAULTS = {
+    "l1": 0.26,
+    "l2": 0.26,
+    "lc1": 0.0983,
+    "lc2": 0.0229,
+    "m1": 6.5225,
+    "m2": 2.0458,
+    "I1": 0.1213,
+    "I2": 0.01616,
+    "g": 9.81,
+}
 
 PENDULUM_DEFAULTS = {"m": 1.0, "l": 0.5, "g": 9.81, "b": 0.0}
 
@@ -109,8 +120,7 @@ def pera(I1=None, I2=None, I3=None, m2=None, dc2=None, g=None, *, damping=None) 
         Dm = jnp.diag(jnp.asarray(damping, dtype=jnp.float64))
         D = lambda q, p: Dm  # noqa: E731
         P["damping"] = [float(v) for v in damping]
-    return MechanicalSystem(M, U, 3, D=D, name="pera", params=P,
-                            assumptions=(PERA_INERTIA_ASSUMPTION.format(**P),))
+    return MechanicalSystem(M, U, 3, D=D, name="pera", params=P, assumptions=(PERA_INERTIA_ASSUMPTION.format(**P),))
 
 
 @_memoized
@@ -134,8 +144,14 @@ def pendulum(m=None, l=None, g=None, b=None) -> MechanicalSystem:
             P[k] = float(v)
     m_, l_, g_, b_ = P["m"], P["l"], P["g"], P["b"]
     D = (lambda q, p: jnp.array([[b_]])) if b_ else None
-    return MechanicalSystem(lambda q: jnp.array([[m_ * l_**2]]) + 0.0 * q[0],
-                            lambda q: m_ * g_ * l_ * (1.0 - jnp.cos(q[0])), 1, D=D, name="pendulum", params=P)
+    return MechanicalSystem(
+        lambda q: jnp.array([[m_ * l_**2]]) + 0.0 * q[0],
+        lambda q: m_ * g_ * l_ * (1.0 - jnp.cos(q[0])),
+        1,
+        D=D,
+        name="pendulum",
+        params=P,
+    )
 
 
 @_memoized
@@ -169,7 +185,7 @@ def pelican(**overrides) -> MechanicalSystem:
     P = dict(PELICAN_DEFAULTS)
     unknown = set(overrides) - set(P)
     if unknown:
-        raise TypeError(f"unknown Pelican parameters {sorted(unknown)}; known: {sorted(P)}")
+        raise InputError(f"unknown Pelican parameters {sorted(unknown)}; known: {sorted(P)}. Pass only those names.")
     P.update({k: float(v) for k, v in overrides.items()})
     l1, lc1, lc2, m1, m2, I1, I2, g = (P[k] for k in ("l1", "lc1", "lc2", "m1", "m2", "I1", "I2", "g"))
 

@@ -12,8 +12,8 @@ import os
 from dataclasses import dataclass
 from typing import Optional
 
-from .._errors import ModelError
-from .._system import MechanicalSystem
+from .._errors import InputError, ModelError
+from .._loop._system import MechanicalSystem
 from ._urdf import _system_from_urdf
 
 __all__ = ["robot", "pinocchio_model", "robot_urdf_path", "ROBOT_NAMES"]
@@ -31,9 +31,13 @@ class _Spec:
 
 
 _ROBOTS = {
-    "panda": _Spec("panda_description", "urdf", "panda.urdf",
-                   (("panda_finger_joint1", 0.0), ("panda_finger_joint2", 0.0)),
-                   "Franka Emika Panda (arm, fingers locked)"),
+    "panda": _Spec(
+        "panda_description",
+        "urdf",
+        "panda.urdf",
+        (("panda_finger_joint1", 0.0), ("panda_finger_joint2", 0.0)),
+        "Franka Emika Panda (arm, fingers locked)",
+    ),
     "ur5": _Spec("ur_description", "urdf", "ur5_robot.urdf", (), "Universal Robots UR5"),
 }
 
@@ -43,8 +47,10 @@ ROBOT_NAMES = tuple(_ROBOTS)
 def _spec(name: str) -> _Spec:
     key = str(name).lower()
     if key not in _ROBOTS:
-        raise ModelError(f"unknown robot {name!r}; available robots are {list(_ROBOTS)}. "
-                         "For another robot, call from_urdf on its URDF file.")
+        raise ModelError(
+            f"unknown robot {name!r}; available robots are {list(_ROBOTS)}. "
+            "For another robot, call from_urdf on its URDF file."
+        )
     return _ROBOTS[key]
 
 
@@ -63,16 +69,19 @@ def _robots_dir(relpath: str) -> str:
     # 2. the data files of the example-robot-data distribution, without importing anything
     try:
         from importlib import metadata
+
         files = metadata.files("example-robot-data") or []
-    except Exception:  # PackageNotFoundError or a broken installation
+    except (metadata.PackageNotFoundError, OSError):  # not installed, or unreadable metadata
         files = []
     for f in files:
         s = str(f).replace("\\", "/")
         if s.endswith("robots/" + relpath):
             full = os.path.abspath(str(f.locate()))
             return full[: -len(relpath)].rstrip("/\\")
-    raise ImportError(f"the URDF {relpath!r} of the example-robot-data package was not found: the robot models "
-                      f"need the optional dependencies; install them with {_INSTALL}")
+    raise ImportError(
+        f"the URDF {relpath!r} of the example-robot-data package was not found: the robot models "
+        f"need the optional dependencies; install them with {_INSTALL}"
+    )
 
 
 def robot_urdf_path(name: str) -> str:
@@ -129,14 +138,20 @@ def robot(name: str, /, **kw) -> MechanicalSystem:
     """
     unknown = set(kw) - {"locked_joints", "gravity", "name"}
     if unknown:
-        raise TypeError(f"robot() got unexpected keyword arguments {sorted(unknown)}; "
-                        "accepted are locked_joints, gravity and name.")
+        raise InputError(
+            f"robot() got unexpected keyword arguments {sorted(unknown)}; accepted are locked_joints, gravity and name."
+        )
     spec = _spec(name)
     path = robot_urdf_path(name)
     locked = dict(spec.locked)
     locked.update(kw.get("locked_joints") or {})
-    return _system_from_urdf(path, locked, kw.get("gravity", (0.0, 0.0, -9.81)), kw.get("name") or str(name).lower(),
-                             extra_params={"robot": spec.display})
+    return _system_from_urdf(
+        path,
+        locked,
+        kw.get("gravity", (0.0, 0.0, -9.81)),
+        kw.get("name") or str(name).lower(),
+        extra_params={"robot": spec.display},
+    )
 
 
 def pinocchio_model(name: str, locked_joints: Optional[dict] = None):
@@ -178,8 +193,9 @@ def pinocchio_model(name: str, locked_joints: Optional[dict] = None):
             raise ModelError(f"locked joint {jname!r} is not a joint of the Pinocchio model of {name!r}.")
         jid = model.getJointId(jname)
         if model.joints[jid].nq != 1:
-            raise ModelError(f"locked joint {jname!r} has {model.joints[jid].nq} coordinates; only 1-DoF joints "
-                             "can be locked.")
+            raise ModelError(
+                f"locked joint {jname!r} has {model.joints[jid].nq} coordinates; only 1-DoF joints can be locked."
+            )
         q_ref[model.joints[jid].idx_q] = value
         ids.append(jid)
     return pin.buildReducedModel(model, ids, q_ref)

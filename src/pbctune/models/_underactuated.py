@@ -44,11 +44,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import MatchingError, ModelError
-from .._ida import ida_pbc
-from .._system import MechanicalSystem
+from .._loop._ida import ida_pbc
+from .._loop._system import MechanicalSystem
 
-__all__ = ["inertia_wheel_pendulum", "iwp_ida_pbc", "ball_and_beam", "ball_and_beam_ida_pbc",
-           "IWP_DEFAULTS", "IWP_DESIGN_DEFAULTS", "BALL_AND_BEAM_DEFAULTS", "BALL_AND_BEAM_DESIGN_DEFAULTS"]
+__all__ = [
+    "inertia_wheel_pendulum",
+    "iwp_ida_pbc",
+    "ball_and_beam",
+    "ball_and_beam_ida_pbc",
+    "IWP_DEFAULTS",
+    "IWP_DESIGN_DEFAULTS",
+    "BALL_AND_BEAM_DEFAULTS",
+    "BALL_AND_BEAM_DESIGN_DEFAULTS",
+]
 
 #: Inertia-wheel pendulum parameters of Ortega et al. (2002): I1 (pendulum with
 #: wheel) and I2 (wheel) in kg m^2, m3 = m g l in N m.
@@ -75,8 +83,10 @@ def _damping_matrix(damping, n=2):
     if D.ndim == 1 and D.shape == (n,):
         D = np.diag(D)
     if D.shape != (n, n):
-        raise ModelError(f"damping must be a length-{n} diagonal (viscous friction per joint) or an {n}x{n} "
-                         f"matrix; got shape {D.shape}.")
+        raise ModelError(
+            f"damping must be a length-{n} diagonal (viscous friction per joint) or an {n}x{n} "
+            f"matrix; got shape {D.shape}."
+        )
     if not np.all(np.isfinite(D)):
         raise ModelError("damping contains NaN or inf.")
     if not np.allclose(D, D.T, rtol=0, atol=1e-12 * max(1.0, np.abs(D).max())):
@@ -84,15 +94,19 @@ def _damping_matrix(damping, n=2):
     D = 0.5 * (D + D.T)
     lam = np.linalg.eigvalsh(D).min()
     if lam < -1e-12 * max(1.0, np.abs(D).max()):
-        raise ModelError(f"the natural damping must be positive semidefinite (friction dissipates energy); "
-                         f"its smallest eigenvalue is {lam:.3g}.")
+        raise ModelError(
+            f"the natural damping must be positive semidefinite (friction dissipates energy); "
+            f"its smallest eigenvalue is {lam:.3g}."
+        )
     return D
 
 
 def _require(system, name, keys):
     if not isinstance(system, MechanicalSystem) or system.name != name or not all(k in system.params for k in keys):
-        raise ModelError(f"this design needs the model built by pbctune.models.{name}(...) (it reads its parameters "
-                         f"{list(keys)}); got {getattr(system, 'name', type(system).__name__)!r}.")
+        raise ModelError(
+            f"this design needs the model built by pbctune.models.{name}(...) (it reads its parameters "
+            f"{list(keys)}); got {getattr(system, 'name', type(system).__name__)!r}."
+        )
 
 
 def _constant_damping(system):
@@ -307,11 +321,15 @@ def iwp_ida_pbc(system, a1=None, a2=None, a3=None, kp=None, kv=None, *, check=Tr
             d[k] = v
     a1_, a2_, a3_, kp_ = (float(d[k]) for k in ("a1", "a2", "a3", "kp"))
     if not (a1_ > 0 and a1_ * a3_ > a2_**2):
-        raise GainError(f"M_d = [[a1, a2], [a2, a3]] must be positive definite (a1 > 0, a1 a3 > a2^2); got "
-                        f"a1 = {a1_}, a2 = {a2_}, a3 = {a3_}.")
+        raise GainError(
+            f"M_d = [[a1, a2], [a2, a3]] must be positive definite (a1 > 0, a1 a3 > a2^2); got "
+            f"a1 = {a1_}, a2 = {a2_}, a3 = {a3_}."
+        )
     if not a1_ + a2_ < 0:
-        raise GainError(f"a1 + a2 must be negative (else U_d has a saddle at the upright q = 0); got "
-                        f"a1 + a2 = {a1_ + a2_}. Choose a2 < -a1.")
+        raise GainError(
+            f"a1 + a2 must be negative (else U_d has a saddle at the upright q = 0); got "
+            f"a1 + a2 = {a1_ + a2_}. Choose a2 < -a1."
+        )
     if not kp_ > 0:
         raise GainError(f"kp must be positive (U_d needs a strict minimum at q = 0); got {kp_}.")
     I1_, I2_ = (float(system.params[k]) for k in ("I1", "I2"))
@@ -327,7 +345,8 @@ def iwp_ida_pbc(system, a1=None, a2=None, a3=None, kp=None, kv=None, *, check=Tr
                 f"forces G_perp Dbar G_perp^T = G_perp D M^-1 M_d G_perp^T = {c0:.3g} < 0, so Dbar cannot be "
                 "positive semidefinite. For D = diag(b1, b2) this value is (b1 (a1+a2)/I1 + b2 (a2+a3)/I2)/2, and "
                 "a1 + a2 < 0 is forced by the potential shaping: friction at the pendulum pivot (b1) must be "
-                "outweighed by wheel friction, b2 (a2+a3)/I2 >= b1 |a1+a2|/I1. Change a1, a2, a3 or the model.")
+                "outweighed by wheel friction, b2 (a2+a3)/I2 >= b1 |a1+a2|/I1. Change a1, a2, a3 or the model."
+            )
         J, Dbar, _ = _damping_match(system, Md)
     return ida_pbc(system, Md, Ud, jnp.zeros(2), d["kv"], J=J, Dbar=Dbar, check=check, **check_kw)
 
@@ -475,7 +494,8 @@ def ball_and_beam_ida_pbc(system, K=None, kp=None, kv=None, *, check=True, **che
             raise MatchingError(
                 f"the natural damping D = {D0.tolist()} is not admissible for this design: the kinetic matching PDE "
                 f"forces G_perp Dbar G_perp^T = K (sqrt2 d11 sqrt(L^2+q1^2) + d12), which is {cmin:.3g} < 0 at q1 = 0, "
-                "so Dbar cannot be positive semidefinite. It needs sqrt2 L d11 + d12 >= 0 (e.g. any diagonal D).")
+                "so Dbar cannot be positive semidefinite. It needs sqrt2 L d11 + d12 >= 0 (e.g. any diagonal D)."
+            )
         J0, Dbar, _ = _damping_match(system, Md)
         J = lambda q, p: J2(q, p) + J0(q, p)  # noqa: E731
     return ida_pbc(system, Md, Ud, jnp.zeros(2), d["kv"], J=J, Dbar=Dbar, check=check, **check_kw)

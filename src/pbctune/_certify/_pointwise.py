@@ -1,0 +1,254 @@
+"""Pointwise quantities of the certificate, evaluated in jitted, vmapped chunks.
+
+Every function here takes the object that carries the closed loop (a
+`CanonicalForm` or a `LyapunovFamily`) as its first argument, so one compiled
+program serves every closed loop of the same structure (e.g. a whole grid of
+gains: the gains are array leaves of the pytree, not constants baked in).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import InputError
+from .._util._batch import chunks, pad_rows
+from .._util._linalg import mm, sym, sym_eig_min
+from .._util._options import COORDINATE_CHOICES, check_choice
+from ._lyapunov import Lyapunov
+
+__all__ = ["pointwise", "region_terms", "upsilon_parts", "rates_at", "pointwise_rates", "hessians_at_origin"]
+
+_CHUNK = 4096
+
+
+@eqx.filter_jit
+def _vmapped(fn, obj, X, extra):
+    return jax.vmap(lambda x: fn(obj, x, extra))(X)
+
+
+def pointwise(fn, obj, X, extra=None, *, chunk=_CHUNK, progress=None):
+    """Evaluate ``fn(obj, x, extra)`` over the rows of ``X`` in padded chunks.
+
+    One compiled program per (``fn``, structure of ``obj``, chunk size): the
+    last chunk is padded rather than compiled anew.
+
+    Returns numpy arrays with the structure of ``fn``'s output.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    k = len(X)
+    if k == 0:
+        raise InputError("X holds no points to evaluate; give an array of shape (k, 2n) with k >= 1.")
+    outs = []
+    for start, xb, keep in chunks(X, chunk):
+        ob = _vmapped(fn, obj, jnp.asarray(xb), extra)
+        outs.append(jax.tree_util.tree_map(lambda a, keep=keep: np.asarray(a)[:keep], ob))
+        if progress is not None:
+            progress(min(start + chunk, k), k)
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *outs)
+
+
+def _phi(fam):
+    return fam.phi_const if fam.phi_spec is None else fam.phi_spec
+
+
+def _norm2(A):
+    return jnp.sqrt(jnp.max(jnp.linalg.eigvalsh(A @ A.T)))
+
+
+def region_terms(fams, x, extra=None):
+    """Everything the certificate needs at one canonical state ``x``.
+
+    ``fams = (fam, fam_opt)``: the family of the given Phi and the family of
+    the optimized structure (or None). Returns a dict: ``H, C, Hdot, Cdot, r2`` (see `LyapunovFamily.terms`),
+    ``lamU`` (eigenvalues of grad^2 U), ``lamD`` (eigenvalues of the
+    symmetric part of D), ``normA``, ``normPhi`` (2-norms; ``normPhi`` only
+    for a family with a given Phi), ``c2`` (``||M^-1 M_d||``, condition C2) and, with a given Phi, ``P0, P1``
+    of `upsilon_parts`, and ``C_opt, Cdot_opt`` of ``fam_opt``.
+    """
+    fam, fam_opt = fams
+    cf = fam.cf
+    n = cf.n
+    q, p = x[:n], x[n:]
+    H, C, Hdot, Cdot, r2 = fam.terms(x)
+    A = cf.A(q)
+    out = {
+        "H": H,
+        "C": C,
+        "Hdot": Hdot,
+        "Cdot": Cdot,
+        "r2": r2,
+        "lamU": jnp.linalg.eigvalsh(sym(cf.hess_U(q))),
+        "lamD": jnp.linalg.eigvalsh(sym(cf.D(q, p))),
+        "normA": _norm2(A),
+    }
+    qq = q + cf.q_star
+    cl = cf.closed_loop
+    out["c2"] = _norm2(cl.system.Minv(qq) @ cl.Md(qq))
+    if fam.phi_fn is not None:
+        out["normPhi"] = _norm2(fam.phi_fn(q))
+        out["P0"], out["P1"] = upsilon_parts(fam, x)
+    if fam_opt is not None:
+        _, out["C_opt"], _, out["Cdot_opt"], _ = fam_opt.terms(x)
+    return out
+
+
+def upsilon_parts(fam, x, extra=None):
+    """``(P0, P1)`` with ``Upsilon_sym(x; eps) = P0 + eps P1`` (9)-(10) for the family's Phi."""
+    L0 = Lyapunov(fam.cf, 0.0, _phi(fam))
+    L1 = Lyapunov(fam.cf, 1.0, _phi(fam))
+    P0 = L0.Upsilon_sym(x)
+    return P0, L1.Upsilon_sym(x) - P0
+
+
+def rates_at(fam, x, eps):
+    """``(lambda_min(Upsilon_sym), -Sdot / (2 S))`` at canonical state ``x`` for ``S`` of (2) with ``eps``.
+
+    The pointwise quantities of the certificate: (10)'s smallest eigenvalue
+    and the rate that ``S`` certifies at ``x``.
+    """
+    lyap = Lyapunov(fam.cf, eps, _phi(fam))
+    geo = fam.cf.geometry(x[: fam.cf.n])
+    ups = lyap.Upsilon(x, geo=geo)
+    lam = sym_eig_min(ups)
+    g = lyap.grad_H(x)
+    Sdot = -g @ mm(ups, g)  # (8)
+    return lam, -Sdot / (2.0 * lyap.S(x, geo=geo))
+
+
+@eqx.filter_jit
+def _mu_values(P0, P1, eps):
+    """``lambda_min(P0_k + eps_j P1_k)`` for all samples ``k`` and values ``eps_j``: shape (len(eps), k)."""
+    return jax.vmap(lambda e: jax.vmap(sym_eig_min)(P0 + e * P1))(eps)
+
+
+def _pad512(P0, P1):
+    """Both stacks padded to a multiple of 512 matrices, and the real count."""
+    size = -(-len(P0) // 512) * 512
+    P0, k = pad_rows(P0, size)
+    P1, _ = pad_rows(P1, size)
+    return P0, P1, k
+
+
+def min_eig_values(P0, P1, eps):
+    """``lambda_min(P0_k + eps_j P1_k)`` for all ``j, k``: shape (len(eps), k) (padded like `min_eig_over`)."""
+    P0, P1, k = _pad512(P0, P1)
+    return np.asarray(_mu_values(jnp.asarray(P0), jnp.asarray(P1), jnp.atleast_1d(jnp.asarray(eps))))[:, :k]
+
+
+def min_eig_over(P0, P1, eps):
+    """``min_k lambda_min(P0_k + eps_j P1_k)`` for each ``eps_j`` (jitted; numpy in and out).
+
+    The stack is padded (repeating its last matrix) to a multiple of 512 so
+    that stacks of similar size share one compiled program.
+    """
+    P0, P1, _ = _pad512(P0, P1)
+    return np.asarray(_mu_values(jnp.asarray(P0), jnp.asarray(P1), jnp.atleast_1d(jnp.asarray(eps)))).min(axis=1)
+
+
+@eqx.filter_jit
+def _local_data(fam):
+    cf = fam.cf
+    z = jnp.zeros(cf.n)
+    Phi0 = fam.phi_fn(z) if fam.phi_fn is not None else jnp.eye(cf.n)
+    return cf.hess_U(z), jax.jacfwd(cf.field)(jnp.zeros(2 * cf.n)), cf.A(z), Phi0
+
+
+def hessians_at_origin(fam):
+    """Hessians at ``x* = 0`` of ``H``, ``C_j``, ``Hdot``, ``Cdot_j`` of a `LyapunovFamily`, exactly.
+
+    With ``K = grad^2 U(0)`` and ``L`` the Jacobian of the field of (1) at 0
+    (``grad S(0) = 0`` and ``f(0) = 0``):
+
+    * ``Hess H = blockdiag(K, I)``;
+    * ``C = p^T Theta grad U`` has ``Hess C = [[0, (Theta K)^T], [Theta K, 0]]``
+      with ``Theta = Phi(0)`` (given Phi), the unit matrix ``E_j`` (constant
+      structure, ``theta = vec(eps Phi)`` row-major) or ``A(0)^T E_j`` (``A^T K``);
+    * ``Hess Sdot = Hess S L + L^T Hess S`` for every ``S``.
+
+    Same result as `LyapunovFamily.hessians_at_origin` (which differentiates
+    four times through the Cholesky factor) at a fraction of the compile time.
+    """
+    K, L, A0, Phi0 = (np.asarray(a) for a in _local_data(fam))
+    n = K.shape[0]
+
+    def hc(Theta):
+        B = Theta @ K
+        return np.block([[np.zeros((n, n)), B.T], [B, np.zeros((n, n))]])
+
+    if fam.kind == "phi":
+        thetas = [Phi0]
+    else:
+        E = np.eye(n * n).reshape(n * n, n, n)
+        thetas = list(E) if fam.kind == "constant" else [A0.T @ e for e in E]
+    HH = np.block([[K, np.zeros((n, n))], [np.zeros((n, n)), np.eye(n)]])
+    HC = np.stack([hc(T) for T in thetas])
+
+    def dot(Hs):
+        return Hs @ L + L.T @ Hs
+
+    return HH, HC, dot(HH), np.stack([dot(h) for h in HC])
+
+
+def _to_can(cf, x, extra=None):
+    return cf.to_canonical(x)
+
+
+def _from_can(cf, x, extra=None):
+    return cf.from_canonical(x)
+
+
+def to_canonical_batch(cf, X):
+    """(36) over the rows of ``X`` (fixed-size padded chunks: no recompilation per batch size)."""
+    return pointwise(_to_can, cf, np.atleast_2d(np.asarray(X, dtype=np.float64)))
+
+
+def from_canonical_batch(cf, X):
+    """Inverse of (36) over the rows of ``X``."""
+    return pointwise(_from_can, cf, np.atleast_2d(np.asarray(X, dtype=np.float64)))
+
+
+@eqx.filter_jit
+def jacobian_to_canonical(cf, x):
+    """Jacobian of (36) at ``x`` (original coordinates)."""
+    return jax.jacfwd(cf.to_canonical)(x)
+
+
+def pointwise_rates(closed_loop, X, eps, *, phi="AT", coordinates="original", chunk=_CHUNK, progress=None):
+    r"""``lambda_min(Upsilon_sym)`` (10) and ``-Sdot / (2 S)`` at many states (jit + vmap, chunked).
+
+    Parameters
+    ----------
+    closed_loop : ClosedLoop
+    X : array_like (k, 2n)
+        States, in the coordinates of (16)-(17) (``coordinates="original"``,
+        absolute, not errors) or of (1) (``"canonical"``).
+    eps : float
+        ``eps`` of (2).
+    phi : Phi specification (see `Lyapunov`).
+    coordinates : {"original", "canonical"}
+    chunk : int
+        Points per compiled call.
+    progress : callable, optional
+        ``progress(done, total)``.
+
+    Returns
+    -------
+    lam_min, rate : ndarray (k,)
+    """
+    from ._canonical import canonical_form
+    from ._lyapunov import LyapunovFamily
+
+    cf = canonical_form(closed_loop)
+    fam = LyapunovFamily(cf, "phi", phi)
+    X = np.asarray(X, dtype=np.float64)
+    check_choice(coordinates, COORDINATE_CHOICES, "coordinates")
+    fn = _rates_at_original if coordinates == "original" else rates_at
+    return pointwise(fn, fam, X, jnp.float64(eps), chunk=chunk, progress=progress)
+
+
+def _rates_at_original(fam, x, eps):
+    """`rates_at` of a state in the coordinates of (16)-(17): (36) and the rates in one compiled program."""
+    return rates_at(fam, fam.cf.to_canonical(x), eps)

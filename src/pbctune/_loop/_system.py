@@ -1,0 +1,244 @@
+"""Mechanical systems in port-Hamiltonian form (14).
+
+The user gives the mass matrix ``M(q)`` and the potential ``U(q)`` as plain
+JAX-traceable functions of ``q``; every derivative is taken by automatic
+differentiation.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import EquilibriumError, ModelError
+from .._util._linalg import mm, spd_inverse, sym
+
+__all__ = ["MechanicalSystem"]
+
+
+def _left_annihilator(G: np.ndarray) -> np.ndarray:
+    """Full-rank ``(n-m) x n`` matrix ``G_perp`` with ``G_perp G = 0``.
+
+    For ``G`` of the form (15), ``[0; I_m]``, this is exactly ``[I_l 0]``.
+    """
+    n, m = G.shape
+    if m == n:
+        return np.zeros((0, n))
+    if np.allclose(G[: n - m], 0.0) and np.allclose(G[n - m :], np.eye(m)):
+        return np.hstack([np.eye(n - m), np.zeros((n - m, m))])
+    u, s, vt = np.linalg.svd(G)
+    return u[:, m:].T
+
+
+class MechanicalSystem(eqx.Module):
+    r"""A mechanical system in port-Hamiltonian form, eq. (14).
+
+    .. math::
+        \dot q = \nabla_p H,\quad \dot p = -\nabla_q H - D(q,p)\nabla_p H + G u,\quad
+        H = \tfrac12 p^\top M^{-1}(q) p + U(q),\quad y = G^\top M^{-1}(q) p.
+
+    Parameters
+    ----------
+    M : callable
+        ``M(q) -> (n, n)`` symmetric positive definite mass matrix, JAX-traceable.
+    U : callable
+        ``U(q) -> scalar`` potential energy, JAX-traceable.
+    n : int
+        Number of degrees of freedom.
+    D : callable, optional
+        Natural damping ``D(q, p) -> (n, n)``, positive semidefinite. Default zero.
+    G : array_like, optional
+        ``(n, m)`` full-rank input matrix. Default the identity (fully actuated).
+        Underactuated systems use the form (15), ``[0; I_m]``, or any full-rank
+        ``G`` (a left annihilator ``G_perp`` is computed).
+    name : str, optional
+        Name used in reports.
+    params : dict, optional
+        Physical parameters (for reports; the functions close over their values).
+    assumptions : tuple of str, optional
+        Modelling assumptions a report must state (e.g. estimated inertias).
+    q_check : array_like, optional
+        ``(k, n)`` configurations at which ``M`` is checked to be symmetric
+        positive definite and ``M``, ``U`` finite. Default: the origin and eight
+        random configurations in ``[-pi, pi]^n``.
+
+    Raises
+    ------
+    ModelError
+        Wrong shapes, ``M(q)`` not symmetric positive definite at a checked
+        configuration, NaN/inf from the model, or ``G`` not of full column rank.
+
+    Examples
+    --------
+    >>> import jax.numpy as jnp
+    >>> pend = MechanicalSystem(M=lambda q: jnp.eye(1) * 0.5, U=lambda q: 9.81 * (1 - jnp.cos(q[0])), n=1)
+    """
+
+    M_fn: Callable = eqx.field(static=True)
+    U_fn: Callable = eqx.field(static=True)
+    D_fn: Optional[Callable] = eqx.field(static=True)
+    G: jax.Array
+    G_perp: jax.Array
+    G_pinv: jax.Array
+    n: int = eqx.field(static=True)
+    m: int = eqx.field(static=True)
+    name: str = eqx.field(static=True)
+    params: dict = eqx.field(static=True)
+    assumptions: tuple = eqx.field(static=True)
+
+    def __init__(self, M, U, n, D=None, G=None, *, name="system", params=None, assumptions=(), q_check=None):
+        if not callable(M) or not callable(U):
+            raise ModelError("M and U must be callables of q (JAX-traceable functions), e.g. M=lambda q: ...")
+        n = int(n)
+        if n < 1:
+            raise ModelError(f"n must be a positive number of degrees of freedom; got {n}.")
+        G = np.eye(n) if G is None else np.asarray(G, dtype=np.float64)
+        if G.ndim == 1:
+            G = G[:, None]
+        if G.ndim != 2 or G.shape[0] != n or G.shape[1] < 1 or G.shape[1] > n:
+            raise ModelError(f"G must be an n x m matrix with n = {n} and 1 <= m <= n; got shape {G.shape}.")
+        if not np.all(np.isfinite(G)):
+            raise ModelError("G contains NaN or inf.")
+        m = G.shape[1]
+        if np.linalg.matrix_rank(G) < m:
+            raise ModelError(
+                f"G must have full column rank m = {m}; its rank is {np.linalg.matrix_rank(G)}. "
+                "Remove dependent input columns."
+            )
+        self.M_fn = M
+        self.U_fn = U
+        self.D_fn = D
+        self.G = jnp.asarray(G)
+        self.G_perp = jnp.asarray(_left_annihilator(G))
+        self.G_pinv = jnp.asarray(np.linalg.pinv(G))
+        self.n = n
+        self.m = m
+        self.name = str(name)
+        self.params = dict(params or {})
+        self.assumptions = tuple(assumptions)
+        if q_check is None:
+            rng = np.random.default_rng(0)
+            q_check = np.vstack([np.zeros(n), rng.uniform(-np.pi, np.pi, size=(8, n))])
+        self.check(np.atleast_2d(np.asarray(q_check, dtype=np.float64)))
+
+    # ------------------------------------------------------------------ checks
+    def check(self, q_samples) -> None:
+        """Check shapes, finiteness and ``M(q) = M(q)^T > 0`` at configurations.
+
+        Parameters
+        ----------
+        q_samples : array_like, shape (k, n)
+
+        Raises
+        ------
+        ModelError
+            Naming the first failing configuration and what failed.
+        """
+        q_samples = np.atleast_2d(np.asarray(q_samples, dtype=np.float64))
+        if q_samples.shape[1] != self.n:
+            raise ModelError(f"configurations must have n = {self.n} entries; got shape {q_samples.shape}.")
+        try:
+            Ms = np.asarray(jax.vmap(self.M_fn)(jnp.asarray(q_samples)))
+            Us = np.asarray(jax.vmap(self.U_fn)(jnp.asarray(q_samples)))
+        except (TypeError, ValueError, IndexError, KeyError, AttributeError, ArithmeticError) as exc:
+            raise ModelError(
+                f"evaluating M(q) or U(q) failed ({type(exc).__name__}: {exc}). "
+                "M and U must be JAX-traceable functions of a length-n array q."
+            ) from exc
+        if Ms.shape[1:] != (self.n, self.n):
+            raise ModelError(f"M(q) must return an {self.n}x{self.n} matrix; got shape {Ms.shape[1:]}.")
+        if Us.shape[1:] != ():
+            raise ModelError(f"U(q) must return a scalar; got shape {Us.shape[1:]}.")
+        for q, Mq, Uq in zip(q_samples, Ms, Us):
+            if not np.all(np.isfinite(Mq)) or not np.isfinite(Uq):
+                raise ModelError(f"the model returned NaN or inf at q = {q.tolist()}: check M(q) and U(q) there.")
+            scale = max(1.0, np.abs(Mq).max())
+            if not np.allclose(Mq, Mq.T, rtol=0, atol=1e-10 * scale):
+                raise ModelError(
+                    f"M(q) is not symmetric at q = {q.tolist()} (max |M - M^T| = "
+                    f"{np.abs(Mq - Mq.T).max():.3g}); the mass matrix must be symmetric."
+                )
+            lam = np.linalg.eigvalsh(0.5 * (Mq + Mq.T)).min()
+            if lam <= 0:
+                raise ModelError(
+                    f"M(q) is not positive definite at q = {q.tolist()} (smallest eigenvalue "
+                    f"{lam:.3g}); check the inertia parameters, which must give M(q) > 0."
+                )
+
+    # --------------------------------------------------------------- energies
+    def M(self, q):
+        """Mass matrix ``M(q)`` (symmetrized)."""
+        return sym(self.M_fn(q))
+
+    def Minv(self, q):
+        """Inverse mass matrix (Cholesky-based small-matrix kernel)."""
+        return spd_inverse(self.M(q))
+
+    def U(self, q):
+        """Potential energy ``U(q)``."""
+        return self.U_fn(q)
+
+    def grad_U(self, q):
+        """Gradient of the potential (autodiff)."""
+        return jax.grad(self.U_fn)(q)
+
+    def hess_U(self, q):
+        """Hessian of the potential (autodiff)."""
+        return jax.hessian(self.U_fn)(q)
+
+    def D(self, q, p):
+        """Natural damping ``D(q, p)`` (zero if none was given)."""
+        if self.D_fn is None:
+            return jnp.zeros((self.n, self.n), dtype=jnp.result_type(q, p, float))
+        return self.D_fn(q, p)
+
+    def H(self, q, p):
+        """Hamiltonian ``H = p^T M^-1 p / 2 + U`` of (14)."""
+        return 0.5 * p @ self.Minv(q) @ p + self.U_fn(q)
+
+    def grad_H(self, q, p):
+        """``(grad_q H, grad_p H)`` by autodiff."""
+        return jax.grad(self.H, argnums=(0, 1))(q, p)
+
+    def y(self, q, p):
+        """Passive output ``y = G^T M^-1(q) p`` of (14)."""
+        return mm(self.G.T, mm(self.Minv(q), p))
+
+    def dynamics(self, q, p, u):
+        """Right-hand side of (14): ``(qdot, pdot)`` for input ``u``."""
+        gq, gp = self.grad_H(q, p)
+        return gp, -gq - self.D(q, p) @ gp + self.G @ u
+
+    # -------------------------------------------------------------- equilibria
+    def assignability_residual(self, q_star):
+        """``G_perp grad U(q*)``; zero iff ``(q*, 0)`` is in the assignable set E."""
+        return self.G_perp @ self.grad_U(jnp.asarray(q_star, dtype=jnp.float64))
+
+    def check_assignable(self, q_star, tol=1e-9) -> None:
+        """Raise `EquilibriumError` unless ``G_perp grad U(q*) = 0``.
+
+        Parameters
+        ----------
+        q_star : array_like, shape (n,)
+        tol : float
+            Absolute tolerance, relative to ``max(1, |grad U(q*)|)``.
+        """
+        q_star = np.asarray(q_star, dtype=np.float64)
+        if q_star.shape != (self.n,):
+            raise EquilibriumError(f"q_star must have shape ({self.n},); got {q_star.shape}.")
+        if not np.all(np.isfinite(q_star)):
+            raise EquilibriumError("q_star contains NaN or inf.")
+        if self.m == self.n:
+            return
+        r = np.asarray(self.assignability_residual(q_star))
+        g = np.asarray(self.grad_U(jnp.asarray(q_star)))
+        if np.abs(r).max() > tol * max(1.0, np.abs(g).max()):
+            raise EquilibriumError(
+                f"q* = {q_star.tolist()} is not an assignable equilibrium: G_perp grad U(q*) = {r.tolist()} != 0. "
+                "An underactuated system can only be held where the unactuated coordinates feel no potential "
+                "force; choose q* on the set E of Section 3 (e.g. the upright position)."
+            )

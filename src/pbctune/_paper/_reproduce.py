@@ -1,0 +1,344 @@
+"""`reproduce`: the paper's Section 5 from one call (certificates, simulations, claims, report)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from .._errors import PbcError
+from .._loop._spectra import joint_true_rates
+from .._simulate._decay import _tail_envelope, joint_empirical_rates
+from .._util._json import finite_or_none, jsonable
+from .._util._progress import Progress
+from ._claims import check_claims
+from ._results import GainSetResult, ReproduceResult, _g
+from ._section5 import ENVELOPES, PERA_REST_POSE
+
+__all__ = ["reproduce"]
+
+
+def _simulate_like(cert, cl, x0, t_final):
+    """Simulate one trajectory with the solver settings and shapes of the certificate's own simulation.
+
+    Matching the batch size, number of saved points and tolerances of the simulation run inside
+    `certify` lets the trajectory reuse its compiled program (``jax`` recompiles for new shapes and
+    for new static tolerances). The extra rows are copies of ``x0`` and are dropped.
+    """
+    from .._simulate._simulate import SimulationResult, simulate
+
+    ref = cert.simulation
+    k, n_points, rtol, atol = 1, 801, 1e-10, 1e-13
+    solver = "kvaerno5"
+    if ref is not None:
+        k = int(ref.stats.get("batch", ref.x.shape[0]))  # the compiled batch size (simulate pads batches)
+        n_points = int(len(ref.t))
+        rtol = ref.stats.get("rtol", rtol)
+        atol = ref.stats.get("atol", atol)
+        solver = str(ref.stats.get("solver", solver)).lower()
+    X0 = np.repeat(np.asarray(x0, dtype=float)[None], k, axis=0)
+    try:
+        sim = simulate(cl, X0, t_final, n_points=n_points, rtol=rtol, atol=atol, solver=solver)
+    except ValueError:  # an unknown solver name in the stats: use the default one
+        sim = simulate(cl, X0, t_final, n_points=n_points, rtol=rtol, atol=atol)
+    return SimulationResult(
+        t=sim.t,
+        x=sim.x[:1],
+        u=sim.u[:1],
+        Hd=sim.Hd[:1],
+        x_star=sim.x_star,
+        field=sim.field,
+        stats=dict(sim.stats, trajectories=1),
+    )
+
+
+def _entries(cert, sim):
+    """Where the trajectory enters each certified sublevel set, and whether it stays under the envelope."""
+    x = sim.x[0]
+    en = sim.error_norm()[0]
+    out = {}
+    for w in ENVELOPES:
+        rc = getattr(cert, w)
+        if not (rc.valid and np.isfinite(rc.rate) and rc.level is not None and rc.k1 is not None and rc.k1 > 0):
+            out[w] = None
+            continue
+        inside = np.asarray(cert.contains(x, w))
+        if not inside.any():
+            out[w] = None
+            continue
+        j = int(np.argmax(inside))
+        tt = sim.t[j:] - sim.t[j]
+        env = cert.envelope(tt, x[j], w)
+        # the simulated state is accurate to the solver's tolerances only: compare above an absolute floor
+        floor = 1e-10
+        holds = bool(np.all(en[j:] <= env * (1 + 1e-6) + floor))
+        above = env > floor
+        ratio = en[j:][above] / env[above] if above.any() else np.array([np.nan])
+        left = np.nonzero(~inside[j:])[0]
+        Sj = np.asarray(cert.S(x[j:], w))
+        # S along the trajectory: non-increasing up to the solver's accuracy?
+        s_ok = bool(np.all(np.diff(Sj) <= 1e-9 * max(Sj[0], 1e-300) + 1e-15))
+        below = bool(np.all(Sj <= rc.level))
+        out[w] = {
+            "index": j,
+            "time": float(sim.t[j]),
+            "state": x[j].tolist(),
+            "norm_at_entry": float(en[j]),
+            "rate": float(rc.rate),
+            "envelope_constant": finite_or_none(rc.envelope_constant),
+            "holds": holds,
+            "max_ratio": float(np.nanmax(ratio)),
+            "stays_inside": not len(left),
+            "leaves_at": float(sim.t[j + left[0]]) if len(left) else None,
+            "S_nonincreasing": s_ok,
+            "S_stays_below_level": below,
+        }
+    return out
+
+
+def reproduce(
+    out_dir="pbctune-out",
+    *,
+    inertia=None,
+    q0=None,
+    t_final=None,
+    n_samples=4096,
+    n_verify=16384,
+    seed=0,
+    optimize=True,
+    rel_tol=0.02,
+    participation_threshold=1e-3,
+    figures=True,
+    progress=True,
+    verbose=False,
+) -> ReproduceResult:
+    r"""Reproduce Section 5 of the paper: PERA with the gain sets S1-S3 of Table 1.
+
+    Builds ``pbctune.models.pera()`` (one system object for the three sets, so
+    that they share compiled programs), closes the loop with PID-PBC (21) at
+    ``q* = (-1.8, 1.57, 0.78)``, certifies each closed loop (`certify` with
+    its default region), simulates it from ``(q0, 0)``, checks the claims of
+    Section 5 and writes into ``out_dir``:
+
+    * ``rates.json``: per set the fields of ``pbctune certify --json`` plus
+      per-joint true and empirical rates and settling times; the model used;
+    * ``claims.json``: each claim of Section 5, ``holds`` or ``fails``, with its numbers;
+    * ``fig2_q1_S1_vs_S2.png``, ``fig3_q2_S1_vs_S3.png`` (in the spirit of the
+      paper's Figs. 2 and 3), ``joints.png``, ``joint_errors_log.png``,
+      ``decay_envelopes.png``;
+    * ``report.md`` (figures linked) and ``report.html`` (self-contained).
+
+    Parameters
+    ----------
+    out_dir : str or path
+        Created if missing.
+    inertia : sequence of 3 float, optional
+        ``I1, I2, I3`` in kg m^2. Default: `pbctune.models.pera`'s estimate
+        (the paper omits them; see `pbctune.models.PERA_INERTIA_ASSUMPTION`).
+    q0 : sequence of 3 float, optional
+        Initial configuration (at rest). Default `PERA_REST_POSE`.
+    t_final : float, optional
+        Horizon of the simulations. Default ``28 / min(true local rates)``
+        rounded up to 0.5 s (long enough for the tail fits).
+    n_samples, n_verify, seed, optimize :
+        Passed to `certify` (its defaults are those of ``pbctune certify``).
+    rel_tol : float
+        Margin for "faster" in the claims (see `check_claims`).
+    participation_threshold : float
+        See `joint_true_rates`.
+    figures : bool
+        Write the figures (and embed them in the report).
+    progress : bool or callable
+        Print progress lines to stderr (or pass each to a callable).
+    verbose : bool
+        Also forward `certify`'s own progress messages.
+
+    Returns
+    -------
+    ReproduceResult
+    """
+    from .._certify._certify import certify
+    from .._loop._pid import pid_pbc
+    from .._util._parse import parse_vector
+    from ..models import pera
+    from ._section5 import PERA_GAIN_SETS, PERA_Q_STAR
+
+    say = Progress(progress)
+    T0 = time.perf_counter()
+    timings = {}
+    inertia = parse_vector(inertia, 3, "inertia")
+    if inertia is not None and any(v <= 0 for v in inertia):
+        raise PbcError(f"inertia: the moments of inertia must be positive; got {inertia}.")
+    q0 = list(PERA_REST_POSE) if q0 is None else parse_vector(q0, 3, "q0")
+    if t_final is not None and not (np.isfinite(t_final) and t_final > 0):
+        raise PbcError(f"t_final must be a positive number of seconds; got {t_final}.")
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+
+    system = pera() if inertia is None else pera(I1=inertia[0], I2=inertia[1], I3=inertia[2])
+    q_star = list(PERA_Q_STAR)
+    x0 = np.concatenate([np.asarray(q0, dtype=float), np.zeros(3)])
+    say(
+        f"pbctune reproduce: PERA, I = ({system.params['I1']:g}, {system.params['I2']:g}, "
+        f"{system.params['I3']:g}) kg m^2 (assumed, see the report), q* = {tuple(q_star)}, q0 = {tuple(q0)} at rest"
+    )
+
+    loops = {}
+    for name, g in PERA_GAIN_SETS.items():
+        loops[name] = pid_pbc(system, np.diag(g["kp"]), np.diag(g["ki"]), np.diag(g["kd"]), q_star=q_star)
+    truth = {}
+    t1 = time.perf_counter()
+    for name, cl in loops.items():
+        truth[name] = joint_true_rates(cl, participation_threshold)
+    timings["linearization"] = time.perf_counter() - t1
+    if t_final is None:
+        from .._loop._spectra import local_rate
+
+        slowest = min(local_rate(cl) for cl in loops.values())
+        if not slowest > 0:
+            raise PbcError(f"a gain set is not locally exponentially stable (rate {slowest:.4g} 1/s).")
+        t_final = math.ceil(2 * 28.0 / slowest) / 2
+    t_final = float(t_final)
+
+    sets = {}
+    total = len(loops)
+    for i, (name, cl) in enumerate(loops.items()):
+        g = PERA_GAIN_SETS[name]
+        tag = f"[{i + 1}/{total}] {name}"
+        first = " (compiles the certificate once, ~20-60 s)" if i == 0 else ""
+        say(f"{tag}: kp = {g['kp']}, ki = {g['ki']}: certifying{first} ...")
+        ts = time.perf_counter()
+        cprog = (lambda m, _t=tag: say(f"{_t}:     certify: {m}")) if (verbose and progress) else False
+        cert = certify(
+            cl, n_samples=n_samples, n_verify=n_verify, optimize=optimize, empirical=True, seed=seed, progress=cprog
+        )
+        tc = time.perf_counter() - ts
+        say(
+            f"{tag}: certified in {tc:.1f} s: true {cert.true_local_rate:.4g}, optimized "
+            f"{_g(cert.optimized.rate, 4)}, sharp {_g(cert.sharp.rate, 4)} 1/s; simulating {t_final:g} s from q0 ..."
+        )
+        ts = time.perf_counter()
+        sim = _simulate_like(cert, cl, x0, t_final)
+        tsim = time.perf_counter() - ts
+        from .._simulate._decay import empirical_rate
+
+        rates, modes = truth[name]
+        res = GainSetResult(
+            name=name,
+            gains=dict(g),
+            closed_loop=cl,
+            certificate=cert,
+            simulation=sim,
+            joint_true_rates=rates,
+            joint_modes=modes,
+            joint_empirical_rates=joint_empirical_rates(sim),
+            settling_times=sim.settling_times(tol=0.02)[0],
+            empirical_rate=empirical_rate(sim.t, _tail_envelope(sim.error_norm()[0]), lo=1e-8, hi=1e-3),
+            entry=_entries(cert, sim),
+            timings={"certify": tc, "simulate": tsim},
+        )
+        sets[name] = res
+        ent = res.entry.get("optimized") or res.entry.get("sharp")
+        say(
+            f"{tag}: done ({tc + tsim:.1f} s; simulation {tsim:.1f} s"
+            + (f"; enters the certified set at t = {ent['time']:.3g} s" if ent else "; never enters the certified set")
+            + ")"
+        )
+        timings[name] = tc + tsim
+
+    claims = check_claims(sets, rel_tol)
+    rates = _rates_json(system, sets, q_star, q0, t_final, participation_threshold, rel_tol, seed)
+    paths = {}
+    paths["rates"] = os.path.join(out_dir, "rates.json")
+    paths["claims"] = os.path.join(out_dir, "claims.json")
+    _write_json(paths["rates"], rates)
+    _write_json(
+        paths["claims"],
+        {
+            "rel_tol": rel_tol,
+            "verdict_basis": "true local rates of the model",
+            "claims": claims,
+            "model_parameters": dict(system.params),
+            "assumptions": list(system.assumptions),
+        },
+    )
+    result = ReproduceResult(
+        out_dir=out_dir,
+        paths=paths,
+        sets=sets,
+        claims=claims,
+        rates=rates,
+        system=system,
+        q_star=q_star,
+        q0=list(map(float, q0)),
+        t_final=t_final,
+        timings=timings,
+    )
+    ts = time.perf_counter()
+    from ._figures import write_figures
+    from ._report import write_report
+
+    if figures:
+        say("writing figures and the report ...")
+        paths.update(write_figures(result, out_dir))
+    timings["figures"] = time.perf_counter() - ts
+    timings["total"] = time.perf_counter() - T0  # as printed in the report (writing it takes well under 1 s)
+    paths.update(write_report(result, out_dir))
+    timings["total"] = time.perf_counter() - T0
+    say(f"done in {timings['total']:.1f} s")
+    return result
+
+
+def _rates_json(system, sets, q_star, q0, t_final, threshold, rel_tol, seed):
+    from ..models import PERA_INERTIA_ASSUMPTION
+
+    d = {name: r.to_dict() for name, r in sets.items()}
+    d["model"] = {
+        "name": system.name,
+        "parameters": dict(system.params),
+        "assumptions": list(system.assumptions),
+        "inertia_assumption": PERA_INERTIA_ASSUMPTION.format(**system.params),
+        "q_star": list(map(float, q_star)),
+        "q0": list(map(float, q0)),
+        "initial_velocity": [0.0] * 3,
+        "law": "PID-PBC (21), K_D = 0 (PI-PBC)",
+    }
+    d["settings"] = {
+        "t_final": t_final,
+        "participation_threshold": threshold,
+        "rel_tol": rel_tol,
+        "seed": seed,
+        "empirical_window": [1e-8, 1e-3],
+        "settling_tolerance": 0.02,
+    }
+    d["definitions"] = {
+        "true_rate": "-max Re(lambda) of the closed-loop Jacobian at (q*, 0), state x = (q, p)",
+        "joint_true_rate": (
+            "-Re(lambda_k) of the slowest mode k whose participation a_ik = |V_ik| ||w_k|| / "
+            "sum_l |V_il| ||w_l|| in joint i is >= participation_threshold (V right, w_k left "
+            "eigenvectors)"
+        ),
+        "joint_empirical_rate": (
+            "pbctune.empirical_rate on the tail envelope max_{s>=t} |q_i(s) - q*_i| of the "
+            "trajectory from (q0, 0), window 1e-8 < e/e(0) < 1e-3"
+        ),
+        "settling_time_2pct": "last time |q_i - q*_i| exceeds 2 % of |q_i(0) - q*_i|",
+        "paper_rate": "(13) as printed, maximized over eps: NOT a valid bound (ERRATA E7)",
+        "corrected_rate": "corrected (13) of ERRATA E7 (valid, very conservative)",
+        "sharp_rate": "min -Sdot/(2S) on the certified sublevel set, S of (2) with Phi = A^T and the best eps",
+        "optimized_rate": "constant eps*Phi chosen by LP bisection, re-verified on fresh samples",
+        "envelope": (
+            "sqrt(S(x_e)/k1) exp(-alpha (t - t_e)) from the first time t_e the trajectory lies in the "
+            "certified sublevel set {S <= c}"
+        ),
+    }
+    return d
+
+
+def _write_json(path, obj):
+    with open(path, "w") as fh:
+        json.dump(jsonable(obj), fh, indent=2, allow_nan=False)
+        fh.write("\n")

@@ -1,0 +1,68 @@
+"""Decay rates measured on simulated trajectories: fits and tail envelopes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["joint_empirical_rates", "empirical_rate"]
+
+
+def _tail_envelope(e):
+    """``max_{s >= t} |e(s)|`` along the last axis."""
+    e = np.abs(np.asarray(e, dtype=float))
+    return np.flip(np.maximum.accumulate(np.flip(e, axis=-1), axis=-1), axis=-1)
+
+
+def joint_empirical_rates(sim, *, lo=1e-8, hi=1e-3, trajectory=0):
+    """Per-joint decay rates fitted to the tail envelope of ``|q_i(t) - q*_i|``.
+
+    Parameters
+    ----------
+    sim : SimulationResult
+    lo, hi : float
+        Relative window of `empirical_rate` on the envelope.
+    trajectory : int
+        Which trajectory of ``sim``.
+
+    Returns
+    -------
+    ndarray (n,)
+        In 1/s; NaN where the window holds fewer than 5 samples (horizon too short).
+    """
+
+    e = sim.joint_errors()[trajectory]  # (T, n)
+    env = _tail_envelope(e.T)
+    return np.array([empirical_rate(sim.t, env[i], lo=lo, hi=hi) for i in range(env.shape[0])])
+
+
+def empirical_rate(t, norms, *, lo=1e-9, hi=1e-3):
+    """Decay rate fitted to ``log ||x(t)||`` where ``lo < ||x|| / ||x(0)|| < hi``.
+
+    A least-squares slope over the tail of a trajectory, where the slowest
+    mode dominates. Returns NaN if fewer than 5 samples fall in the window.
+
+    Parameters
+    ----------
+    t : array_like, shape (k,)
+    norms : array_like, shape (k,)
+        ``||x(t) - x*||`` along one trajectory.
+    lo, hi : float
+        Relative window on the norm.
+
+    Returns
+    -------
+    float
+        The fitted rate in 1/s.
+    """
+    t = np.asarray(t, dtype=float)
+    r = np.asarray(norms, dtype=float)
+    r0 = r[0] if r[0] > 0 else r.max()
+    rel = r / r0
+    # the window starts once the norm first drops below hi (skip early transients)
+    start = np.argmax(rel < hi) if np.any(rel < hi) else len(rel)
+    sel = np.zeros_like(rel, dtype=bool)
+    sel[start:] = (rel[start:] > lo) & (rel[start:] < hi)
+    if sel.sum() < 5:
+        return float("nan")
+    slope = np.polyfit(t[sel], np.log(r[sel]), 1)[0]
+    return float(-slope)

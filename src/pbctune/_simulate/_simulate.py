@@ -1,0 +1,361 @@
+"""Batched simulation of closed loops with diffrax."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import InputError, ModelError, PbcError
+from .._util._batch import chunks, pow2_bucket
+from .._util._options import check_choice
+from ._field import closed_loop_field, describe_field
+
+__all__ = ["SimulationResult", "simulate"]
+
+
+@dataclass
+class SimulationResult:
+    """Trajectories of a closed loop.
+
+    Attributes
+    ----------
+    t : ndarray (T,)
+    x : ndarray (k, T, 2n)
+        States ``(q, p)`` in the plant's coordinates.
+    u : ndarray (k, T, m)
+        Control inputs along the trajectories.
+    Hd : ndarray (k, T)
+        Closed-loop energy ``H_d`` (17) along the trajectories.
+    x_star : ndarray (2n,)
+    field : str
+        ``"plant"`` (14) under the law, or ``"target"`` (16).
+    stats : dict
+        Solver, tolerances, steps taken (max and mean over the batch, rejected
+        steps), which implementation of the field was used, wall time.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    Hd: np.ndarray
+    x_star: np.ndarray
+    field: str
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n(self):
+        return self.x.shape[-1] // 2
+
+    @property
+    def q(self):
+        """Configurations, shape (k, T, n)."""
+        return self.x[..., : self.n]
+
+    @property
+    def p(self):
+        """Momenta, shape (k, T, n)."""
+        return self.x[..., self.n :]
+
+    def error(self):
+        """State error ``x(t) - x*``, shape (k, T, 2n)."""
+        return self.x - self.x_star
+
+    def error_norm(self):
+        """``||x(t) - x*||`` in the plant's coordinates, shape (k, T)."""
+        return np.linalg.norm(self.error(), axis=-1)
+
+    def joint_errors(self):
+        """Per-joint position errors ``q(t) - q*``, shape (k, T, n)."""
+        return self.q - self.x_star[: self.n]
+
+    def settling_times(self, tol=0.02):
+        """Per-joint 2 % settling time: last time ``|q_i - q*_i|`` exceeds ``tol |q_i(0) - q*_i|``.
+
+        Returns an array (k, n); NaN if not settled within the horizon, 0 if never outside.
+        """
+        e = np.abs(self.joint_errors())  # (k, T, n)
+        thr = tol * np.maximum(e[:, :1, :], 1e-300)
+        above = e > thr
+        T = e.shape[1]
+        any_above = above.any(axis=1)  # (k, n)
+        last = T - 1 - np.argmax(above[:, ::-1, :], axis=1)  # last index above the threshold
+        out = np.full(any_above.shape, np.nan)
+        out[~any_above] = 0.0
+        settled = any_above & (last < T - 1)
+        out[settled] = self.t[np.minimum(last + 1, T - 1)][settled]
+        return out
+
+
+_SOLVERS = {
+    "tsit5": diffrax.Tsit5,
+    "dopri5": diffrax.Dopri5,
+    "dopri8": diffrax.Dopri8,
+    "kvaerno3": diffrax.Kvaerno3,
+    "kvaerno4": diffrax.Kvaerno4,
+    "kvaerno5": diffrax.Kvaerno5,
+}
+
+
+#: Integration outcomes as small integers, from diffrax's public RESULTS comparisons (vmap-safe).
+_SUCCESS, _MAX_STEPS, _OTHER_FAILURE = 0, 1, 2
+
+
+def _result_code(result):
+    """``_SUCCESS``, ``_MAX_STEPS`` or ``_OTHER_FAILURE`` for a diffrax result (traceable)."""
+    return jnp.where(
+        result == diffrax.RESULTS.successful,
+        _SUCCESS,
+        jnp.where(result == diffrax.RESULTS.max_steps_reached, _MAX_STEPS, _OTHER_FAILURE),
+    )
+
+
+def _solver(name):
+    if isinstance(name, str):
+        key = check_choice(
+            name.lower(),
+            sorted(_SOLVERS),
+            "solver",
+            hint=f"unknown solver {name!r}: pass one of these names or a diffrax solver instance "
+            "(e.g. diffrax.Kvaerno5()).",
+        )
+        return _SOLVERS[key]()
+    if not isinstance(name, diffrax.AbstractSolver):
+        raise InputError(f"solver must be a name ({sorted(_SOLVERS)}) or a diffrax solver instance; got {name!r}.")
+    return name
+
+
+#: Smallest compiled batch: a program for 16 trajectories costs little more per step than one for a
+#: single trajectory on a CPU, and every batch size <= 16 then shares one compilation.
+_MIN_BATCH = 16
+
+
+@eqx.filter_jit
+def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0):
+    """Integrate a batch and evaluate ``u`` and ``H_d`` on the saved states (one compiled program)."""
+    term = diffrax.ODETerm(lambda t, y, args: fn(y))
+    controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax)
+
+    def one(y0):
+        sol = diffrax.diffeqsolve(
+            term,
+            solver,
+            ts[0],
+            ts[-1],
+            dt0,
+            y0,
+            saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=controller,
+            max_steps=max_steps,
+            throw=False,
+        )
+        ys = sol.ys
+        # states past a failure are inf: evaluate u and H_d on finite states only
+        ok = jnp.all(jnp.isfinite(ys), axis=-1, keepdims=True)
+        ysafe = jnp.where(ok, ys, y0)
+        u, Hd = jax.vmap(lambda y: (fn.parts(y)[1], closed_loop.Hd_x(y)))(ysafe)
+        u = jnp.where(ok, u, jnp.nan)
+        Hd = jnp.where(ok[:, 0], Hd, jnp.nan)
+        return ys, u, Hd, sol.stats["num_steps"], sol.stats["num_rejected_steps"], _result_code(sol.result)
+
+    return jax.vmap(one)(x0)
+
+
+@eqx.filter_jit
+def _eval_field(fn, x):
+    return jax.vmap(fn)(x)
+
+
+def simulate(
+    closed_loop,
+    x0,
+    t_final=5.0,
+    *,
+    n_points=501,
+    t_eval=None,
+    field="plant",
+    solver="kvaerno4",
+    rtol=1e-6,
+    atol=1e-9,
+    pcoeff=0.3,
+    icoeff=0.3,
+    dtmax=None,
+    max_steps=100_000,
+    dt0=None,
+    fast=True,
+    chunk=1024,
+    progress=False,
+) -> SimulationResult:
+    """Simulate a closed loop from one or many initial states (batched with `jax.vmap`).
+
+    Parameters
+    ----------
+    closed_loop : ClosedLoop
+    x0 : array_like (2n,) or (k, 2n)
+        Initial states ``(q, p)`` in the plant's coordinates, at time ``t_eval[0]``
+        (0 by default).
+    t_final : float
+        Horizon in seconds (ignored if ``t_eval`` is given).
+    n_points : int
+        Number of saved, evenly spaced times in ``[0, t_final]`` (ignored if ``t_eval`` is given).
+    t_eval : array_like, optional
+        Saved times, non-decreasing; integration runs from ``t_eval[0]`` to ``t_eval[-1]``.
+    field : {"plant", "target"}
+        ``"plant"``: the plant (14) driven by the control law (the algebraic
+        loop in ``ydot`` solved exactly); ``"target"``: ``F_d grad H_d`` (16).
+    solver : str or diffrax solver
+        ``"kvaerno4"`` (default), ``"kvaerno5"``, ``"kvaerno3"`` (L-stable
+        ESDIRKs for stiff loops: PERA S1 has a mode near -3300 1/s), or
+        ``"tsit5"``, ``"dopri5"``, ``"dopri8"`` for non-stiff loops; or any
+        diffrax solver instance.
+    rtol, atol : float
+        Tolerances of the step-size controller (and of the implicit solver's
+        Newton iterations). The defaults give errors of about 1e-7 in the state
+        on PERA; ``||x - x*||`` is then accurate to about ``rtol ||x*|| + atol``,
+        so fit decay rates far into the tail with tighter values (e.g.
+        ``rtol=1e-10, atol=1e-13``).
+    pcoeff, icoeff : float
+        Coefficients of the PI step-size controller (`diffrax.PIDController`);
+        ``pcoeff=0, icoeff=1`` is diffrax's default I controller.
+    dtmax : float, optional
+        Largest step.
+    max_steps : int
+        Step budget per trajectory.
+    dt0 : float, optional
+        Initial step (default chosen by the controller).
+    fast : bool
+        Use the fast plant field of PID-PBC loops (`PIDPlantField`); ``False``
+        integrates `ClosedLoop.plant_field` itself.
+    chunk : int
+        Largest number of trajectories per compiled batch (memory bound).
+    progress : bool or callable
+        ``True`` prints a line per chunk to stderr; a callable is called as
+        ``progress(done, total)``.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    PbcError
+        Bad shapes or non-finite initial states; a trajectory that failed
+        (step budget exhausted, or NaN/inf from the model: a `ModelError`).
+    ValueError
+        Unknown ``field`` or ``solver``, bad time grid.
+    """
+    x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
+    n2 = 2 * closed_loop.n
+    if x0.ndim != 2 or x0.shape[1] != n2:
+        raise PbcError(
+            f"initial states must have 2n = {n2} entries (q, p); got shape {x0.shape}. "
+            "Pass one state of length 2n or an array (k, 2n)."
+        )
+    if len(x0) == 0:
+        raise PbcError("no initial states given; pass at least one state (q, p).")
+    if not np.all(np.isfinite(x0)):
+        raise InputError("x0: initial states contain NaN or inf; give finite (q, p).")
+    if t_eval is None:
+        if not np.isfinite(t_final) or float(t_final) <= 0:
+            raise InputError(f"t_final must be a positive number of seconds; got {t_final}.")
+        if int(n_points) < 2:
+            raise InputError(f"n_points must be at least 2; got {n_points}.")
+        ts = np.linspace(0.0, float(t_final), int(n_points))
+    else:
+        ts = np.asarray(t_eval, dtype=np.float64).reshape(-1)
+        if len(ts) < 2 or not np.all(np.isfinite(ts)) or np.any(np.diff(ts) < 0) or ts[-1] <= ts[0]:
+            raise InputError("t_eval must hold at least two finite, non-decreasing times with t_eval[-1] > t_eval[0].")
+    fn = closed_loop_field(closed_loop, field, fast=fast)
+    sol_obj = _solver(solver)
+    f0 = np.asarray(_eval_field(fn, jnp.asarray(x0)))
+    if not np.all(np.isfinite(f0)):
+        i = int(np.nonzero(~np.all(np.isfinite(f0), axis=1))[0][0])
+        raise ModelError(
+            f"the closed-loop vector field is NaN or inf at the initial state x0[{i}] = {x0[i].tolist()}: "
+            "M(q), U(q) or grad U(q) of the model is not finite there. Fix the model or start elsewhere."
+        )
+    k, T = len(x0), len(ts)
+    B = max(pow2_bucket(k, max(1, int(chunk))), min(_MIN_BATCH, int(chunk)))
+    Tb = max(8, pow2_bucket(T))
+    ts_pad = np.concatenate([ts, np.full(Tb - T, ts[-1])])
+    if progress is True:
+        progress = lambda done, total: print(f"simulate: {done}/{total} trajectories", file=sys.stderr)  # noqa: E731
+    rtol_j, atol_j = jnp.asarray(float(rtol)), jnp.asarray(float(atol))
+    dtmax_j = None if dtmax is None else jnp.asarray(float(dtmax))
+    dt0_j = None if dt0 is None else jnp.asarray(float(dt0))
+    t0 = time.perf_counter()
+    xs_, us_, hs_, ns_, nr_, rs_ = [], [], [], [], [], []
+    for start, xb, keep in chunks(x0, B):
+        ys, u, Hd, ns, nr, res = _solve_batch(
+            closed_loop,
+            fn,
+            sol_obj,
+            jnp.asarray(xb),
+            jnp.asarray(ts_pad),
+            rtol_j,
+            atol_j,
+            float(pcoeff),
+            float(icoeff),
+            dtmax_j,
+            int(max_steps),
+            dt0_j,
+        )
+        xs_.append(np.asarray(ys)[:keep, :T])
+        us_.append(np.asarray(u)[:keep, :T])
+        hs_.append(np.asarray(Hd)[:keep, :T])
+        ns_.append(np.asarray(ns)[:keep])
+        nr_.append(np.asarray(nr)[:keep])
+        rs_.append(np.asarray(res)[:keep])
+        if callable(progress):
+            progress(min(start + B, k), k)
+    ys = np.concatenate(xs_)
+    u = np.concatenate(us_)
+    Hd = np.concatenate(hs_)
+    nsteps, nrej, res = np.concatenate(ns_), np.concatenate(nr_), np.concatenate(rs_)
+    wall = time.perf_counter() - t0
+    _raise_failures(res, nsteps, nrej, ys, ts, x0, max_steps)
+    stats = {
+        "solver": type(sol_obj).__name__,
+        "rtol": float(rtol),
+        "atol": float(atol),
+        "pcoeff": float(pcoeff),
+        "icoeff": float(icoeff),
+        "field": field,
+        "field_impl": describe_field(fn),
+        "steps_max": int(nsteps.max()),
+        "steps_mean": float(nsteps.mean()),
+        "rejected_mean": float(nrej.mean()),
+        "wall_s": wall,
+        "trajectories": k,
+        "batch": B,
+    }
+    return SimulationResult(t=ts, x=ys, u=u, Hd=Hd, x_star=np.asarray(closed_loop.x_star), field=field, stats=stats)
+
+
+def _raise_failures(res, nsteps, nrej, ys, ts, x0, max_steps):
+    """Turn diffrax's result codes into errors that name the trajectory, the cause and a remedy."""
+    ok = res == _SUCCESS
+    if np.all(ok):
+        return
+    bad = int(np.nonzero(~ok)[0][0])
+    fin = np.all(np.isfinite(ys[bad]), axis=-1)
+    last = int(np.nonzero(fin)[0][-1]) if fin.any() else 0
+    where = f"after t = {ts[last]:.6g} s (last saved state x = {ys[bad, last].tolist()})"
+    collapsed = nrej[bad] > 0.5 * nsteps[bad] or res[bad] != _MAX_STEPS
+    if collapsed:
+        raise ModelError(
+            f"the integration of trajectory {bad} (x0 = {x0[bad].tolist()}) failed {where}: the step size collapsed "
+            f"({int(nrej[bad])} of {int(nsteps[bad])} steps rejected), which means the vector field returns NaN or inf "
+            "ahead of that state or the trajectory escapes. Check that M(q) stays positive definite and U(q), grad U(q) "
+            "finite along the trajectory, or start closer to the equilibrium."
+        )
+    raise PbcError(
+        f"the integration of trajectory {bad} (x0 = {x0[bad].tolist()}) reached max_steps={max_steps} "
+        f"{where}. Raise max_steps, loosen rtol/atol, or use an implicit solver (solver='kvaerno4')."
+    )

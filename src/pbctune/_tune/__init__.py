@@ -1,0 +1,20 @@
+"""Layer 6: tuning (Section 4): gain spaces, rate maps, sensitivities and synthesis for a prescribed rate."""
+
+from ._gain_space import DEFAULT_BOUNDS, GUIDELINE, GainSpace, gain_space
+from ._rate_map import RateMap, rate_map
+from ._search import synthesize
+from ._sensitivities import Sensitivities, sensitivities
+from ._synthesis import Synthesis
+
+__all__ = [
+    "GUIDELINE",
+    "DEFAULT_BOUNDS",
+    "GainSpace",
+    "gain_space",
+    "RateMap",
+    "rate_map",
+    "Sensitivities",
+    "sensitivities",
+    "Synthesis",
+    "synthesize",
+]

@@ -1,0 +1,425 @@
+"""Gain synthesis for a prescribed exponential rate: search over designs, certificate of the result."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .._errors import CertificateError, PbcError
+from .._util._json import jsonable
+from .._util._progress import Progress
+from ._gain_space import DEFAULT_BOUNDS, gain_space
+from ._program import (
+    _box_corner_states,
+    _cost_value,
+    _free_entries,
+    _margins,
+    _PIDProgram,
+)
+from ._synthesis import Synthesis, _simulation_check
+
+__all__ = ["synthesize"]
+
+
+def _bisect_max(feasible, lo, hi, rtol=1e-6, iters=60):
+    """Largest ``a`` in ``[lo, hi]`` with ``feasible(a)`` not None (``feasible(lo)`` must hold)."""
+    best = feasible(lo)
+    if best is None:
+        return None, None
+    for _ in range(iters):
+        if hi - lo <= rtol * hi:
+            break
+        mid = 0.5 * (lo + hi)
+        s = feasible(mid)
+        if s is not None:
+            lo, best = mid, s
+        else:
+            hi = mid
+    return lo, best
+
+
+def _search_design(space, idx, th0, lo, hi, alpha_t, cost_fn, torque_fn, progress):
+    """Derivative-free design for closed loops outside the SDP (IDA-PBC, underactuated PID-PBC)."""
+    from scipy.optimize import NonlinearConstraint, minimize
+
+    def full(x):
+        t = th0.copy()
+        t[idx] = x
+        return t
+
+    def rate(x):
+        t = full(x)
+        if space.check(t) is not None:
+            return -1e3
+        return space.rate(t)
+
+    def margin(x):
+        return _margins(space, full(x))
+
+    x = np.clip(th0[idx], lo, hi)
+    r0 = rate(x)
+    if r0 < alpha_t or (torque_fn is not None and torque_fn(full(x)) > 0):
+        res = minimize(
+            lambda z: -rate(z) + (1e3 * max(0.0, torque_fn(full(z))) if torque_fn else 0.0),
+            x,
+            method="Nelder-Mead",
+            bounds=list(zip(lo, hi)),
+            options={"maxfev": 1500, "xatol": 1e-8, "fatol": 1e-10},
+        )
+        x = np.clip(res.x, lo, hi)
+        r0 = rate(x)
+        Progress(progress, "tune")(f"search: best rate from the start point {r0:.6g} 1/s")
+        if r0 < alpha_t or (torque_fn is not None and torque_fn(full(x)) > 1e-9):
+            return None, full(x), r0
+    cons = [NonlinearConstraint(rate, alpha_t, np.inf), NonlinearConstraint(margin, 1e-9, np.inf)]
+    if torque_fn is not None:
+        cons.append(NonlinearConstraint(lambda z: torque_fn(full(z)), -np.inf, 0.0))
+    try:
+        res = minimize(
+            lambda z: cost_fn(full(z)),
+            x,
+            method="COBYQA",
+            bounds=list(zip(lo, hi)),
+            constraints=cons,
+            options={"maxfev": 800},
+        )
+    except ValueError:  # pragma: no cover - older scipy
+        res = minimize(lambda z: cost_fn(full(z)), x, method="COBYLA", constraints=cons, options={"maxiter": 800})
+    xo = np.clip(res.x, lo, hi)
+    if rate(xo) < alpha_t or np.any(margin(xo) < 0) or (torque_fn is not None and torque_fn(full(xo)) > 1e-9):
+        # back off along the segment to the feasible start
+        a, b = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (a + b)
+            z = x + mid * (xo - x)
+            ok = rate(z) >= alpha_t and np.all(margin(z) >= 0) and (torque_fn is None or torque_fn(full(z)) <= 1e-9)
+            a, b = (mid, b) if ok else (a, mid)
+        xo = x + a * (xo - x)
+    return full(xo), full(xo), rate(xo)
+
+
+def synthesize(
+    model,
+    rate,
+    *,
+    certified=True,
+    structure="diagonal",
+    free=None,
+    cost="size",
+    bounds=None,
+    torque_limit=None,
+    x0=None,
+    separation=None,
+    certify_kw=None,
+    simulate=True,
+    max_iter=6,
+    seed=0,
+    progress=False,
+) -> Synthesis:
+    r"""Gains that reach a prescribed exponential rate at the least cost (Section 4, done with valid rates).
+
+    Parameters
+    ----------
+    model : ClosedLoop or GainSpace
+        The design to retune (model, ``q*``, law (21)/(35), the gains kept fixed).
+    rate : float
+        Target rate ``alpha*`` in 1/s (> 0).
+    certified : bool
+        ``True`` (default): the best certified rate of `pbctune.certify` with its default sampling must
+        reach ``alpha*``; ``False``: the true local rate must.
+    structure : {"diagonal", "full"}
+        Diagonal gains (default) or full symmetric matrices (PID-PBC).
+    free : sequence of str, optional
+        The gains to choose: PID-PBC ``("kp", "ki")`` by default (``K_D`` kept at the design's value; add
+        ``"kd"`` to free it); IDA-PBC ``("kv", "potential")`` by default (kinds, or parameter names).
+    cost : {"size", "trace", "torque"} or callable
+        ``"size"``: ``||K_P||_F + ||K_I||_F`` (+ ``||K_D||_F`` if free; IDA: the sum of the norms of the
+        free gains); ``"trace"``: sum of their traces; ``"torque"``: the peak initial torque
+        ``max |u(x0)|`` over the initial conditions ``x0``. A callable receives a dict of the gain
+        matrices (cvxpy expressions on the SDP path, where it must be convex; numpy arrays or parameter
+        values on the search path) and returns the cost.
+    bounds : dict, optional
+        ``{"kp": (lo, hi), "ki": (lo, hi), ...}`` bounds of the diagonal entries (eigenvalues for full
+        matrices); defaults in `DEFAULT_BOUNDS`.
+    torque_limit : float or array_like, optional
+        Peak torque allowed on each joint over the trajectories from ``x0``, checked by simulation (the
+        design bounds the initial torque and tightens it until the simulated peak complies).
+    x0 : array_like (k, 2n), optional
+        Initial states (plant coordinates) for the torque criterion and the simulation check; default
+        the corners of the region ``|q - q*|_i <= 0.1`` rad at rest.
+    separation : float, optional
+        Pole separation ``eta`` of the damping margin ``C - (2 + eta) alpha M' > 0`` (SDP path); default 0.2
+        for a certified target and 1e-3 for a true-local one.
+    certify_kw : dict, optional
+        Settings of the final certificate (default: `pbctune.certify`'s defaults, without its simulation,
+        which the simulation check here replaces).
+    simulate : bool
+        Run the simulation check (torques, decay, certified envelope).
+    max_iter : int
+        Retargeting iterations (each one certificate).
+    seed : int
+        Seed of the certificates' samples.
+    progress : bool or callable
+
+    Returns
+    -------
+    Synthesis
+        ``feasible`` False (with the best reachable rate and the remedy in ``message``) when ``alpha*``
+        cannot be reached within the bounds.
+
+    Raises
+    ------
+    PbcError
+        ``rate <= 0`` or not finite, bad ``structure``, ``free``, ``cost`` or bounds.
+
+    Notes
+    -----
+    Certified rates never exceed the true local rate (ERRATA E7), so the design aims at a true rate a
+    little above ``alpha*`` and raises that aim by the measured ratio certified/true until the
+    certificate, recomputed with the default settings, reaches ``alpha*``.
+    """
+    progress = Progress(progress, "tune")  # one clock for every message of this call
+    from .._certify._certify import certify
+
+    t0 = time.perf_counter()
+    try:
+        alpha = float(rate)
+    except (TypeError, ValueError) as exc:
+        raise PbcError(f"the target rate must be a number in 1/s; got {rate!r}.") from exc
+    if not np.isfinite(alpha) or alpha <= 0:
+        raise PbcError(
+            f"the target rate must be positive and finite (in 1/s); got {rate!r}. An exponential rate "
+            "alpha > 0 means ||x(t) - x*|| <= c ||x0 - x*|| exp(-alpha t)."
+        )
+    if structure not in ("diagonal", "full"):
+        raise PbcError(f"structure must be 'diagonal' or 'full'; got {structure!r}.")
+    if not (cost in ("size", "trace", "torque") or callable(cost)):
+        raise PbcError(f"cost must be 'size', 'trace', 'torque' or a callable; got {cost!r}.")
+    space = gain_space(model)
+    mode = "certified" if certified else "local"
+    if free is None:
+        free = ("kp", "ki") if space.kind == "pid" else ("kv", "potential")
+    free = (free,) if isinstance(free, str) else tuple(free)
+    if space.kind == "pid":
+        bad = [f for f in free if f not in ("kp", "ki", "kd")]
+        if bad or not free:
+            raise PbcError(f"free must name some of 'kp', 'ki', 'kd' for PID-PBC; got {free!r}.")
+    else:
+        ok_names = set(space.names) | set(space.kinds)
+        bad = [f for f in free if f not in ok_names]
+        if bad or not free:
+            raise PbcError(
+                f"free must name parameters {list(space.names)} or kinds {sorted(set(space.kinds))}; got {free!r}."
+            )
+    bnds = {k: tuple(v) for k, v in DEFAULT_BOUNDS.items()}
+    for k, v in (bounds or {}).items():
+        if k not in bnds and k not in space.names:
+            raise PbcError(f"unknown bound {k!r}; give bounds for {sorted(bnds)}.")
+        lo_, hi_ = (float(v[0]), float(v[1]))
+        if not lo_ < hi_:
+            raise PbcError(f"bounds[{k!r}] = {v!r}: need lo < hi.")
+        bnds[k] = (lo_, hi_)
+    for k in ("kp", "kd", "kv", "potential"):
+        if bnds[k][0] < 0:
+            raise PbcError(f"bounds[{k!r}]: the lower bound must be >= 0 (positive semidefinite gains).")
+    if bnds["ki"][0] <= 0:
+        raise PbcError("bounds['ki']: the lower bound must be > 0 (K_I positive definite).")
+    if cost == "torque" or torque_limit is not None or simulate:
+        X0 = _box_corner_states(space) if x0 is None else np.atleast_2d(np.asarray(x0, dtype=float))
+        if X0.shape[1] != 2 * space.system.n:
+            raise PbcError(f"x0 must have 2n = {2 * space.system.n} columns (q, p); got shape {X0.shape}.")
+    else:
+        X0 = None
+    if torque_limit is not None:
+        tl = np.broadcast_to(np.asarray(torque_limit, dtype=float), (space.system.m,))
+        if not np.all(tl > 0):
+            raise PbcError(f"torque_limit must be positive; got {torque_limit!r}.")
+        torque_limit = tl
+    eta = (0.2 if certified else 1e-3) if separation is None else float(separation)
+    if eta < 0:
+        raise PbcError(f"separation must be >= 0; got {separation!r}.")
+    use_sdp = space.kind == "pid" and space.system.m == space.system.n
+    method = "sdp (shifted-energy LMIs)" if use_sdp else "search (COBYQA on the true local rate)"
+    fkw = {"empirical": False}
+    fkw.update(certify_kw or {})
+    fkw.setdefault("seed", seed)
+    idx, th_ref = _free_entries(space, free, structure)
+    if use_sdp:
+        prog = _PIDProgram(space, structure, free, bnds, cost, X0, torque_limit)
+    else:
+        prog = None
+        lo = np.array(
+            [bnds.get(space.names[t], bnds[space.kinds[t] if space.kinds[t] in bnds else "shape"])[0] for t in idx]
+        )
+        hi = np.array(
+            [bnds.get(space.names[t], bnds[space.kinds[t] if space.kinds[t] in bnds else "shape"])[1] for t in idx]
+        )
+
+    def cost_of(th):
+        return _cost_value(space, th, cost, free, idx, X0)
+
+    tscale = None if torque_limit is None else np.ones(space.system.m)
+
+    def design(a, e):
+        if use_sdp:
+            return prog.solve(a, e, tscale)
+        tf = None
+        if torque_limit is not None:
+            tf = lambda th: float(np.max(np.abs(space.controls(th, X0)) / (tscale * torque_limit)) - 1.0)  # noqa
+        sol, _, _ = _search_design(space, idx, th_ref, lo, hi, a, cost_of, tf, progress)
+        return sol
+
+    iters = []
+    timings = {}
+    alpha_t = alpha * (1 + (1e-3 if certified else 1e-5))
+    result_th, cert, r_true, sim, check = None, None, float("nan"), None, {}
+    feasible = False
+    message = ""
+    for it in range(max_iter):
+        th = design(alpha_t, eta)
+        if th is None:
+            break
+        cl = space.closed_loop(th)
+        r_true = space.rate(th)  # = local_rate(cl): the same Jacobian, from the program compiled for the structure
+        entry = {"design_rate": alpha_t, "true_local_rate": r_true, "cost": cost_of(th)}
+        Progress(progress, "tune")(
+            f"candidate {it + 1}: design rate {alpha_t:.6g}, true local rate {r_true:.6g}, cost {entry['cost']:.6g}"
+        )
+        if torque_limit is not None:
+            ts = time.perf_counter()
+            sim, check = _simulation_check(space, th, cl, X0, None, alpha, torque_limit)
+            timings["simulation"] = timings.get("simulation", 0.0) + time.perf_counter() - ts
+            peak = np.asarray(check["peak_torque"])
+            entry["peak_torque"] = peak.tolist()
+            if np.any(peak > torque_limit * (1 + 1e-9)):
+                tscale = tscale * np.minimum(1.0, torque_limit / peak * 0.995)
+                entry["note"] = "simulated peak torque over the limit: initial-torque bound tightened"
+                iters.append(entry)
+                continue
+        if r_true < alpha * (1 - 1e-12) and not certified:
+            alpha_t *= (alpha / r_true) * (1 + 1e-6)
+            iters.append(entry)
+            continue
+        ts = time.perf_counter()
+        try:
+            cert = certify(cl, **fkw)
+            c = float(cert.rate)
+        except CertificateError as exc:
+            cert, c = None, float("nan")
+            entry["certificate_error"] = str(exc)
+        timings["certify"] = timings.get("certify", 0.0) + time.perf_counter() - ts
+        entry["certified_rate"] = c
+        iters.append(entry)
+        Progress(progress, "tune")(f"candidate {it + 1}: certified rate {c:.6g} 1/s")
+        result_th = th
+        if not certified:
+            feasible = r_true >= alpha * (1 - 1e-12)
+            break
+        if np.isfinite(c) and c >= alpha:
+            feasible = True
+            break
+        if not np.isfinite(c) or c <= 0:
+            message = f"the candidate could not be certified ({entry.get('certificate_error', 'no certificate')})."
+            alpha_t *= 1.05
+            continue
+        alpha_t = max(alpha_t * 1.0005, alpha_t * (alpha / c) * (1 + 2e-4))
+    timings["design"] = time.perf_counter() - t0 - sum(timings.values())
+    best = {}
+    if not feasible:
+        # --- best reachable within the bounds
+        ts = time.perf_counter()
+        cands = []
+        if use_sdp:
+            # the fastest designs within the bounds: critically damped (the best true local rate of the LMIs),
+            # and, for a certified target, also with the pole separation (often certified better)
+            _, th_true = _bisect_max(lambda a: design(a, min(eta, 1e-3)), alpha * 1e-6, alpha_t)
+            if th_true is not None:
+                cands.append(th_true)
+            if certified and eta > 1e-3:
+                _, th_sep = _bisect_max(lambda a: design(a, eta), alpha * 1e-6, alpha_t)
+                if th_sep is not None:
+                    cands.append(th_sep)
+        else:
+            # maximize the true local rate from the design point (a local search)
+            th_true = _search_design(space, idx, th_ref, lo, hi, np.inf, cost_of, None, progress)[1]
+            cands.append(th_true)
+        if not cands:
+            message = (
+                f"no admissible gains within the bounds {bnds} satisfy the constraints at any positive rate"
+                + (f" with peak torque <= {torque_limit.tolist()}" if torque_limit is not None else "")
+                + ". Relax the torque limit or the bounds."
+            )
+            raise PbcError(message)
+        r_best_true = max(space.rate(t) for t in cands)
+        scored = []
+        for t in cands:
+            try:
+                cb = certify(space.closed_loop(t), **fkw)
+                scored.append((float(cb.rate), t, cb))
+            except CertificateError:
+                scored.append((float("nan"), t, None))
+        if result_th is not None and cert is not None and np.isfinite(cert.rate):
+            scored.append((float(cert.rate), result_th, cert))
+        if certified:
+            c_best, th_des, cert_b = max(scored, key=lambda z: z[0] if np.isfinite(z[0]) else -np.inf)
+        else:
+            c_best, th_des, cert_b = max(scored, key=lambda z: space.rate(z[1]))
+        r_des = space.rate(th_des)
+        result_th, cert, r_true = th_des, cert_b, r_des
+        best = {
+            "true_local_rate": float(max(r_best_true, r_des)),
+            "certified_rate": c_best,
+            "gains_true": jsonable(space.matrices(th_true)) if th_true is not None else None,
+            "gains_certified": jsonable(space.matrices(th_des)),
+        }
+        timings["best_reachable"] = time.perf_counter() - ts
+        what = "certified" if certified else "true local"
+        lim = "" if torque_limit is None else f" and peak torque <= {np.round(torque_limit, 6).tolist()}"
+        br = (
+            f"the best reachable true local rate is {best['true_local_rate']:.6g} 1/s"
+            + (" (by the sufficient shifted-energy LMIs)" if use_sdp else " (best found by a local search)")
+            + (f" and the best certified rate {c_best:.6g} 1/s" if certified else "")
+        )
+        message = (
+            f"INFEASIBLE: the target {what} rate {alpha:.6g} 1/s cannot be reached with gains within the "
+            f"bounds {{{', '.join(f'{k}: {bnds[k]}' for k in free if k in bnds)}}}{lim}: {br}. Remedy: "
+            "raise the upper bounds of the gains, relax the torque limit, or lower the target."
+            + (" " + message if message else "")
+        )
+    else:
+        c = cert.rate if cert is not None else float("nan")
+        message = (
+            f"the {'certified' if certified else 'true local'} rate "
+            f"{(c if certified else r_true):.6g} 1/s reaches the target {alpha:.6g} 1/s"
+        )
+    cl = space.closed_loop(result_th)
+    if simulate:
+        ts = time.perf_counter()
+        sim, check = _simulation_check(space, result_th, cl, X0, cert, alpha, torque_limit)
+        timings["simulation"] = timings.get("simulation", 0.0) + time.perf_counter() - ts
+    timings["total"] = time.perf_counter() - t0
+    return Synthesis(
+        target_rate=alpha,
+        mode=mode,
+        feasible=bool(feasible),
+        message=message,
+        space=space,
+        theta=np.asarray(result_th),
+        closed_loop=cl,
+        true_local_rate=float(r_true),
+        certified_rate=float(cert.rate) if cert is not None else float("nan"),
+        certificate=cert,
+        cost=cost_of(result_th),
+        cost_name=cost if isinstance(cost, str) else "user",
+        structure=structure,
+        free=free,
+        bounds={k: bnds[k] for k in bnds},
+        separation=eta,
+        method=method,
+        best_reachable=best,
+        simulation=sim,
+        check=check,
+        iterations=iters,
+        timings=timings,
+    )

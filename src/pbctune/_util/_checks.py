@@ -1,0 +1,57 @@
+"""Input checks shared by the modules (only on concrete values, never under tracing)."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from .._errors import GainError
+
+
+def is_concrete(*xs) -> bool:
+    """True when none of ``xs`` is a JAX tracer (checks are skipped under jit/vmap/grad)."""
+    leaves = jax.tree_util.tree_leaves(xs)
+    return not any(isinstance(x, jax.core.Tracer) for x in leaves)
+
+
+def as_gain(K, m: int, name: str, *, definite: str) -> np.ndarray | jax.Array:
+    """Turn a gain given as scalar, vector (diagonal) or matrix into an ``m x m`` array.
+
+    ``definite`` is "pd" (positive definite) or "psd" (positive semidefinite).
+    """
+    import jax.numpy as jnp
+
+    if not is_concrete(K):
+        K = jnp.asarray(K, dtype=jnp.float64)
+        if K.ndim == 0:
+            return K * jnp.eye(m)
+        if K.ndim == 1:
+            return jnp.diag(K)
+        return K
+    K = np.asarray(K, dtype=np.float64)
+    if K.ndim == 0:
+        K = K * np.eye(m)
+    elif K.ndim == 1:
+        if K.shape[0] != m:
+            raise GainError(
+                f"{name} has {K.shape[0]} diagonal entries but the system has m = {m} inputs; "
+                f"give {m} values or an {m}x{m} matrix."
+            )
+        K = np.diag(K)
+    if K.shape != (m, m):
+        raise GainError(f"{name} must be {m}x{m} (or a length-{m} diagonal); got shape {K.shape}.")
+    if not np.all(np.isfinite(K)):
+        raise GainError(f"{name} contains NaN or inf; give finite gains.")
+    if not np.allclose(K, K.T, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(K).max())):
+        raise GainError(f"{name} must be symmetric; got {K.tolist()}. Use (K + K^T)/2 if that was intended.")
+    K = 0.5 * (K + K.T)
+    lam = np.linalg.eigvalsh(K) if m else np.zeros(0)
+    tol = 1e-12 * max(1.0, np.abs(K).max())
+    if definite == "pd" and m and lam.min() <= tol:
+        raise GainError(
+            f"{name} must be positive definite; its smallest eigenvalue is {lam.min():.3g}. "
+            f"Increase the gains so that every eigenvalue is > 0."
+        )
+    if definite == "psd" and m and lam.min() < -tol:
+        raise GainError(f"{name} must be positive semidefinite; its smallest eigenvalue is {lam.min():.3g}.")
+    return K

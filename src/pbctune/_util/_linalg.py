@@ -1,0 +1,225 @@
+"""Small dense matrix kernels (n x n, n small) written out for JAX.
+
+For very small matrices (n <= 4) unrolled kernels are faster under
+`jax.vmap` than LAPACK calls and differentiate cleanly to any order, which
+the change of coordinates (36) needs (derivatives of a Cholesky factor of an
+inverse). Their graphs grow like n^3 scalar operations per derivative order,
+so above n = 4 (6-7 DoF arms) the LAPACK-backed `jax.numpy.linalg` routines are
+used: on the UR5 they cut the compile time of the closed loop's Jacobian from
+about 150 s to 17 s.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = [
+    "mm",
+    "sym_eig_min",
+    "cholesky_lower",
+    "cholesky_upper_reversed",
+    "spd_inverse",
+    "spd_solve",
+    "tri_lower_inverse",
+    "sym",
+]
+
+_UNROLL_MAX = 4
+
+#: Largest dimension for which `mm` multiplies by broadcasting instead of ``dot_general``.
+_BROADCAST_MAX = 16
+
+
+def mm(a, b):
+    """Matrix product ``a @ b`` of small matrices (or matrix-vector), fast under `jax.vmap`.
+
+    Under `jax.vmap` a product of tiny matrices becomes a batched
+    ``dot_general``, which XLA's CPU backend runs as one small GEMM per batch
+    element; a broadcast multiply and sum fuses with its neighbours into one
+    vectorized loop over the batch instead (about 3x faster for 3x3 factors on
+    this machine). Above `_BROADCAST_MAX` it is ``a @ b``.
+    """
+    if a.ndim != 2 or b.ndim not in (1, 2) or max(a.shape + b.shape) > _BROADCAST_MAX:
+        return a @ b
+    if b.ndim == 1:
+        return jnp.sum(a * b[None, :], axis=1)
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
+def sym(A):
+    """Symmetric part ``(A + A^T) / 2`` (last two axes)."""
+    return 0.5 * (A + jnp.swapaxes(A, -1, -2))
+
+
+def cholesky_lower(N):
+    """Lower Cholesky factor ``L`` with ``L L^T = N`` for a small SPD matrix.
+
+    Unrolled for ``n <= 4``; falls back to `jnp.linalg.cholesky` above.
+    A matrix that is not positive definite yields NaN (callers check).
+    """
+    n = N.shape[-1]
+    if n > _UNROLL_MAX:
+        return jnp.linalg.cholesky(N)
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = N[j, j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        d = jnp.sqrt(s)
+        L[j][j] = d
+        for i in range(j + 1, n):
+            s = N[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k]
+            L[i][j] = s / d
+    zero = jnp.zeros((), N.dtype)
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
+
+
+def cholesky_upper_reversed(N):
+    """Upper triangular ``T`` with positive diagonal and ``T T^T = N``.
+
+    This is the "upper Cholesky factor" of (36): ``T = P chol(P N P) P`` with
+    ``P`` the exchange matrix (ERRATA, numerical notes). It is neither
+    numpy's ``L`` (``L L^T``) nor the ``R`` of ``R^T R``.
+    """
+    Nr = N[::-1, ::-1]
+    L = cholesky_lower(Nr)
+    return L[::-1, ::-1]
+
+
+def tri_lower_inverse(L):
+    """Inverse of a lower triangular matrix by forward substitution (unrolled)."""
+    n = L.shape[-1]
+    if n > _UNROLL_MAX:
+        import jax.scipy.linalg as jsl
+
+        return jsl.solve_triangular(L, jnp.eye(n, dtype=L.dtype), lower=True)
+    X = [[None] * n for _ in range(n)]
+    zero = jnp.zeros((), L.dtype)
+    for j in range(n):
+        X[j][j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            s = zero
+            for k in range(j, i):
+                s = s + L[i, k] * X[k][j]
+            X[i][j] = -s / L[i, i]
+    return jnp.stack([jnp.stack([X[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
+
+
+@jax.custom_jvp
+def spd_inverse(N):
+    """Inverse of a small symmetric positive definite matrix via Cholesky.
+
+    Its derivative is the identity ``d(N^-1) = -N^-1 dN N^-1`` (a custom JVP)
+    rather than the derivative of the factorization: the same value, several
+    times cheaper, and so are all higher derivatives (``dM^-1/dq`` in the
+    change of coordinates (36), Hessians of ``H``). ``N`` is taken as
+    symmetric: only its lower triangle is read, and the derivative is that of
+    ``sym(N)^-1``.
+    """
+    Li = tri_lower_inverse(cholesky_lower(N))
+    return mm(Li.T, Li)
+
+
+@spd_inverse.defjvp
+def _spd_inverse_jvp(primals, tangents):
+    (N,), (dN,) = primals, tangents
+    X = spd_inverse(N)
+    return X, -mm(mm(X, sym(dN)), X)
+
+
+def spd_solve(N, b):
+    """Solve ``N x = b`` for small SPD ``N`` (``b`` a vector or matrix)."""
+    return mm(spd_inverse(N), b)
+
+
+def _householder_tridiagonal(A):
+    """Diagonal and squared off-diagonal of a tridiagonal matrix orthogonally similar to symmetric ``A``.
+
+    Householder reflections ``A <- H A H`` for columns ``0 .. n-3``, written
+    with broadcast products (no ``dot_general``), each a rank-2 update.
+    """
+    n = A.shape[-1]
+    for k in range(n - 2):
+        x = A[k + 1 :, k]
+        nx = jnp.sqrt(jnp.sum(x * x))
+        alpha = -jnp.where(x[0] >= 0, 1.0, -1.0) * nx
+        v = jnp.concatenate([jnp.zeros(k + 1, A.dtype), x.at[0].add(-alpha)])
+        vv = jnp.sum(v * v)
+        beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+        p = beta * jnp.sum(A * v[None, :], axis=1)
+        w = p - (0.5 * beta * jnp.sum(v * p)) * v
+        A = A - v[:, None] * w[None, :] - w[:, None] * v[None, :]
+    d = [A[i, i] for i in range(n)]
+    e = [A[i + 1, i] for i in range(n - 1)]
+    return d, e
+
+
+#: Largest n for which `sym_eig_min` uses its own kernel (its graph grows like 54 n scalar steps); LAPACK above.
+_EIG_KERNEL_MAX = 8
+
+#: Bisection steps of `sym_eig_min`: the Gershgorin bracket (at most 4 ||A|| wide) shrinks by 2**-54, to
+#: about 2e-16 ||A||, the rounding level of the Householder reduction.
+_BISECT_STEPS = 54
+
+
+def sym_eig_min(A):
+    r"""Smallest eigenvalue of a small symmetric matrix, fast under `jax.vmap`.
+
+    Householder reduction to a tridiagonal ``T`` (orthogonally similar, so
+    backward stable), then bisection on Sturm counts of ``T - sigma I``
+    (the method of LAPACK's ``dstebz``) from the Gershgorin bracket
+    ``[min_i(d_i - |e_{i-1}| - |e_i|), min_i d_i]``, 54 fully unrolled
+    steps. Agrees with `jax.numpy.linalg.eigvalsh` to about ``1e-15 ||A||``
+    and, batched over many 6x6 matrices, is several times faster on a CPU:
+    the whole computation is one fused elementwise loop over the batch
+    instead of one LAPACK call per matrix.
+
+    Parameters
+    ----------
+    A : array (n, n)
+        Symmetric (only its symmetric part is used). Above ``n = 8`` (12-14
+        dimensional states of 6-7 DoF arms) LAPACK's ``eigvalsh`` is used, whose
+        compile time does not grow with ``n``.
+
+    Returns
+    -------
+    scalar
+        ``lambda_min(A)``. Not differentiable (bisection): use
+        `jax.numpy.linalg.eigvalsh` where a derivative is needed.
+    """
+    n = A.shape[-1]
+    A = sym(A)
+    if n == 1:
+        return A[0, 0]
+    if n > _EIG_KERNEL_MAX:
+        return jnp.linalg.eigvalsh(A)[0]
+    d, e = _householder_tridiagonal(A)
+    e2 = [x * x for x in e]
+    ae = [jnp.abs(x) for x in e]
+    lo, hi = None, None
+    for i in range(n):
+        r = (ae[i - 1] if i > 0 else 0.0) + (ae[i] if i < n - 1 else 0.0)
+        lo = d[i] - r if lo is None else jnp.minimum(lo, d[i] - r)
+        hi = d[i] if hi is None else jnp.minimum(hi, d[i])
+    big = e2[0]
+    for x in e2[1:]:
+        big = jnp.maximum(big, x)
+    finfo = jnp.finfo(A.dtype)
+    pivmin = finfo.tiny * jnp.maximum(1.0, big)
+    lo = lo - 2.0 * finfo.eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi)) - pivmin
+    for _ in range(_BISECT_STEPS):
+        mid = 0.5 * (lo + hi)
+        # pivots q_i of the LDL^T factorization of T - mid I; an eigenvalue lies below mid iff one of them is
+        # negative (Sylvester). A pivot q <= pivmin counts as negative and divides as q - pivmin < 0: LAPACK's
+        # rule of replacing tiny pivots by -pivmin, with one subtraction instead of a select per step.
+        q = d[0] - mid
+        neg = q <= pivmin
+        for i in range(1, n):
+            q = (d[i] - mid) - e2[i - 1] / (q - pivmin)
+            neg = neg | (q <= pivmin)
+        lo = jnp.where(neg, lo, mid)
+        hi = jnp.where(neg, mid, hi)
+    return 0.5 * (lo + hi)

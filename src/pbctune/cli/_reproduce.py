@@ -1,0 +1,292 @@
+"""Command line: ``pbctune reproduce`` (Section 5 of the paper) and ``pbctune simulate``.
+
+`register` adds both sub-commands to the parser of `pbctune.cli`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from .._errors import PbcError
+from .._util._json import jsonable
+from .._util._parse import parse_vector
+from ._options import add_model_arguments
+from ._registry import closed_loop_from_args
+
+__all__ = ["register", "cmd_reproduce", "cmd_simulate", "last_result"]
+
+#: The `ReproduceResult` of the last ``pbctune reproduce`` run in this process (None before the first): lets
+#: tests and notebooks that call `pbctune.cli.main` reach the closed loops and certificates behind the files.
+last_result = None
+
+
+def _desc(fn):
+    """A command's docstring as its --help description (dedented, without the reST markup)."""
+    import textwrap
+
+    doc = fn.__doc__ or ""
+    first, _, rest = doc.partition("\n")
+    return (first.strip() + "\n\n" + textwrap.dedent(rest).strip()).replace("``", "")
+
+
+def _positive(text, what):
+    try:
+        v = float(text)
+    except (TypeError, ValueError) as exc:
+        raise PbcError(f"{what}: expected a number, got {text!r}.") from exc
+    if not (np.isfinite(v) and v > 0):
+        raise PbcError(f"{what}: expected a positive number, got {text!r}.")
+    return v
+
+
+def _positive_int(text, what):
+    try:
+        v = int(text)
+    except (TypeError, ValueError) as exc:
+        raise PbcError(f"{what}: expected a whole number, got {text!r}.") from exc
+    if v < 1:
+        raise PbcError(f"{what}: expected a positive whole number, got {text!r}.")
+    return v
+
+
+# ----------------------------------------------------------------------------- reproduce
+def cmd_reproduce(args):
+    """``pbctune reproduce``: Section 5 of the paper (PERA, gain sets S1-S3 of Table 1) in one command.
+
+    Certifies and simulates the three gain sets, checks the paper's claims in the model, and writes
+    rates.json, claims.json, the figures, report.md and a self-contained report.html into --out.
+    """
+    from .._paper._reproduce import reproduce
+
+    inertia = parse_vector(args.inertia, 3, "--inertia")
+    q0 = parse_vector(args.q0, 3, "--q0")
+    t_final = None if args.t is None else _positive(args.t, "--t")
+    samples = _positive_int(args.samples, "--samples")
+    verify = _positive_int(args.verify_samples, "--verify-samples")
+    t0 = time.perf_counter()
+    res = reproduce(
+        args.out,
+        inertia=inertia,
+        q0=q0,
+        t_final=t_final,
+        n_samples=samples,
+        n_verify=verify,
+        seed=args.seed,
+        optimize=not args.no_optimize,
+        figures=not args.no_figures,
+        progress=not args.quiet,
+        verbose=args.verbose,
+    )
+    wall = time.perf_counter() - t0
+    global last_result
+    last_result = res
+    print(res.table())
+    print("")
+    print("wrote:")
+    for key, path in res.paths.items():
+        print(f"  {key:13s} {path}")
+    print(f"total {wall:.1f} s")
+    return 0
+
+
+# ----------------------------------------------------------------------------- simulate
+def _default_initial_state(spec, cl):
+    """Default initial state: PERA's rest pose at rest; otherwise q* + 0.1 rad in every joint, at rest."""
+    n = cl.n
+    if spec.name == "pera":
+        from .._paper._section5 import PERA_REST_POSE
+
+        q = np.asarray(PERA_REST_POSE, dtype=float)
+    else:
+        q = np.asarray(cl.q_star, dtype=float) + 0.1
+    return np.concatenate([q, np.zeros(n)])
+
+
+def _parse_x0(text, n, model):
+    """``--x0``: n numbers (q, at rest) or 2n numbers (q, p)."""
+    for k in (n, 2 * n):
+        try:
+            vals = parse_vector(text, k, "--x0")
+        except PbcError:
+            continue
+        return np.concatenate([vals, np.zeros(n)]) if k == n else np.asarray(vals, dtype=float)
+    raise PbcError(
+        f"--x0: expected {n} finite numbers (q, at rest) or {2 * n} (q, p) for model {model!r}; got {text!r}."
+    )
+
+
+def cmd_simulate(args):
+    """``pbctune simulate``: simulate one closed loop from x0; write a figure and a CSV of the trajectory.
+
+    The state is x = (q, p), p the momenta. --x0 takes n numbers (q, at rest) or 2n numbers (q, p).
+    Default x0: PERA's rest pose (-2.9, -0.45, 0.01) at rest; for the other models q* + 0.1 rad, at rest.
+    """
+    from .._loop._spectra import local_rate
+    from .._simulate._decay import empirical_rate
+    from .._simulate._simulate import simulate
+
+    spec, system, cl = closed_loop_from_args(args)
+    n = cl.n
+    t_final = _positive(args.t, "--t")
+    n_points = _positive_int(args.points, "--points")
+    if n_points < 2:
+        raise PbcError("--points: at least 2 saved points are needed.")
+    if args.x0 is None:
+        x0 = _default_initial_state(spec, cl)
+    else:
+        x0 = _parse_x0(args.x0, n, spec.name)
+    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    truth = local_rate(cl)
+    say(
+        f"pbctune simulate: {system.name}, {cl.describe().get('controller', '')}, true local rate {truth:.6g} 1/s; "
+        f"simulating {t_final:g} s from x0 = {np.round(x0, 6).tolist()} ..."
+    )
+    ts = time.perf_counter()
+    kw = {} if args.solver is None else {"solver": args.solver}
+    try:
+        sim = simulate(cl, x0, t_final, n_points=n_points, rtol=args.rtol, atol=args.atol, **kw)
+    except ValueError as exc:
+        if isinstance(exc, PbcError):
+            raise
+        raise PbcError(str(exc)) from exc
+    wall = time.perf_counter() - ts
+    en = sim.error_norm()[0]
+    emp = empirical_rate(sim.t, np.flip(np.maximum.accumulate(np.flip(en))), lo=1e-6, hi=1e-3)
+    settle = sim.settling_times(tol=0.02)[0]
+    os.makedirs(args.out, exist_ok=True)
+    base = os.path.join(args.out, f"simulation_{spec.name}")
+    m = sim.u.shape[-1]
+    header = (
+        ["t"]
+        + [f"q{i + 1}" for i in range(n)]
+        + [f"p{i + 1}" for i in range(n)]
+        + [f"u{i + 1}" for i in range(m)]
+        + ["Hd"]
+    )
+    table = np.column_stack([sim.t, sim.x[0], sim.u[0], sim.Hd[0]])
+    np.savetxt(base + ".csv", table, delimiter=",", header=",".join(header), comments="", fmt="%.17g")
+    _simulation_figure(sim, cl, truth, base + ".png", system.name)
+    summary = {
+        "model": system.name,
+        "closed_loop": cl.describe(),
+        "x0": x0.tolist(),
+        "t_final": t_final,
+        "true_local_rate": truth,
+        "empirical_rate": emp if np.isfinite(emp) else None,
+        "settling_time_2pct": [None if not np.isfinite(v) else float(v) for v in settle],
+        "final_error_norm": float(en[-1]),
+        "solver": sim.stats,
+        "wall_s": wall,
+        "files": {"csv": base + ".csv", "figure": base + ".png"},
+    }
+    if args.json:
+        print(json.dumps(jsonable(summary), indent=2))
+        return 0
+    print(
+        f"model {system.name}: true local rate {truth:.6g} 1/s, empirical (tail of ||x - x*||) "
+        f"{emp:.6g} 1/s, final ||x - x*|| = {en[-1]:.3g}"
+    )
+    print(
+        "2 % settling times [s]: "
+        + ", ".join(f"q{i + 1} {'n/a' if not np.isfinite(v) else f'{v:.3g}'}" for i, v in enumerate(settle))
+    )
+    print(f"simulated in {wall:.1f} s ({sim.stats.get('solver')}, rtol {args.rtol:g}, atol {args.atol:g})")
+    print(f"wrote {base}.csv\nwrote {base}.png")
+    return 0
+
+
+def _simulation_figure(sim, cl, truth, path, name):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = cl.n
+    fig, axs = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    qs = np.asarray(cl.q_star)
+    for i in range(n):
+        (line,) = axs[0].plot(sim.t, sim.q[0, :, i], lw=1.4, label=f"q{i + 1}")
+        axs[0].axhline(qs[i], color=line.get_color(), ls="--", lw=0.8)
+    axs[0].set_ylabel("q [rad] (dashed: q*)")
+    axs[0].legend(fontsize=8)
+    en = sim.error_norm()[0]
+    axs[1].semilogy(sim.t, en, "k", lw=1.3, label="||x(t) - x*||")
+    if truth > 0:
+        axs[1].semilogy(sim.t, en[0] * np.exp(-truth * sim.t), "k--", lw=0.8, label=f"slope of true rate {truth:.4g}/s")
+    axs[1].set_ylim(max(en.min(), en.max() * 1e-12), en.max() * 3)
+    axs[1].set_ylabel("||x - x*||")
+    axs[1].legend(fontsize=8)
+    for i in range(sim.u.shape[-1]):
+        axs[2].plot(sim.t, sim.u[0, :, i], lw=1.2, label=f"u{i + 1}")
+    axs[2].set_ylabel("u")
+    axs[2].set_xlabel("t [s]")
+    axs[2].legend(fontsize=8)
+    for ax in axs:
+        ax.grid(True, which="both", alpha=0.3)
+    axs[0].set_title(f"{name}: {cl.describe().get('controller', '')}", fontsize=9)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------- parser
+def register(subparsers):
+    """Add the ``reproduce`` and ``simulate`` sub-commands to ``pbctune``'s parser."""
+    import argparse
+
+    r = subparsers.add_parser(
+        "reproduce",
+        help="reproduce Section 5 of the paper (PERA, Table 1): rates, claims, figures, report",
+        description=_desc(cmd_reproduce),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    r.add_argument("--out", default="pbctune-out", help="output folder (default ./pbctune-out)")
+    r.add_argument("--inertia", help="I1,I2,I3 in kg m^2 (default 0.03,0.016,0.006: an estimate, the paper omits them)")
+    r.add_argument(
+        "--q0", help="initial configuration q1,q2,q3 in rad, at rest (default -2.9,-0.45,0.01, the arm's rest pose)"
+    )
+    r.add_argument("--t", help="simulation horizon in s (default 28 / slowest true rate, rounded up to 0.5 s)")
+    r.add_argument("--samples", default="4096", help="interior design samples of each certificate (default 4096)")
+    r.add_argument(
+        "--verify-samples",
+        dest="verify_samples",
+        default="16384",
+        help="fresh verification samples of each certificate (default 16384)",
+    )
+    r.add_argument("--seed", type=int, default=0, help="sampling seed of the certificates (default 0)")
+    r.add_argument("--no-optimize", action="store_true", help="skip the optimized certificates (faster)")
+    r.add_argument("--no-figures", action="store_true", help="write no figures (report without them)")
+    r.add_argument("--quiet", action="store_true", help="no progress messages")
+    r.add_argument("--verbose", action="store_true", help="also show the certificate's own progress messages")
+    r.set_defaults(func=cmd_reproduce)
+
+    s = subparsers.add_parser(
+        "simulate",
+        help="simulate a closed loop from x0: figure and CSV of the trajectory",
+        description=_desc(cmd_simulate),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_model_arguments(s)
+    s.add_argument(
+        "--x0",
+        help="initial state: n numbers (q, at rest) or 2n numbers (q, p); default: PERA's rest pose, else q* + 0.1 rad",
+    )
+    s.add_argument("--t", default="5", help="horizon in s (default 5)")
+    s.add_argument("--points", default="1001", help="saved, evenly spaced times (default 1001)")
+    s.add_argument(
+        "--solver",
+        default=None,
+        choices=["kvaerno3", "kvaerno4", "kvaerno5", "tsit5", "dopri5", "dopri8"],
+        help="integrator (default: pbctune.simulate's, an implicit one: robot closed loops are stiff)",
+    )
+    s.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance (default 1e-8)")
+    s.add_argument("--atol", type=float, default=1e-10, help="absolute tolerance (default 1e-10)")
+    s.add_argument("--out", default="pbctune-out", help="output folder (default ./pbctune-out)")
+    s.add_argument("--json", action="store_true", help="print a JSON summary")
+    s.add_argument("--quiet", action="store_true", help="no progress messages")
+    s.set_defaults(func=cmd_simulate)
+    return r, s
