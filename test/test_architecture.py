@@ -24,7 +24,7 @@ LAYERS = [
     ("pbctune._simulate",),
     ("pbctune._certify",),
     ("pbctune._tune", "pbctune._interop"),
-    ("pbctune._paper",),
+    ("pbctune._paper", "pbctune._sweep"),
     ("pbctune.cli",),
     ("pbctune",),
 ]
