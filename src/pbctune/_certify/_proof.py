@@ -1,0 +1,654 @@
+r"""Rigorous proof of a certificate's claim on its whole sublevel set (issue 10).
+
+For the closed loop (16)-(17), ``S = H + eps p^T Phi grad U`` of (2) (or its
+``theta`` families), a region ``B0`` (a `Box`), a rate ``alpha`` and a level
+``c``, `prove_claim` proves, with interval branch and bound re-confirmed in arb
+ball arithmetic, on ``Omega_c = {x in B0 : S(x) <= c}``:
+
+(a) ``S > c`` on the faces of ``B0`` (so ``Omega_c`` is forward invariant once (c) holds);
+(b) ``k1 ||x - x*||^2 <= S <= k2 ||x - x*||^2`` with rigorous ``k1 > 0``, ``k2``;
+(c) ``Sdot + 2 alpha S <= 0`` on all of ``Omega_c``, the equilibrium included (6)-(8),
+    hence ``||x(t) - x*|| <= sqrt(k2/k1) ||x0 - x*|| exp(-alpha t)`` from ``x0`` in ``Omega_c``.
+
+The functions proven are written here from the closed loop's own ``M_d^-1``,
+``U_d`` and ``F_d`` (16)-(17), not from the package's formula (8) for ``Sdot``:
+``Sdot = grad S . F_d grad H_d`` by autodiff. The whole state is branched
+(``2n`` dimensions; the p-structure of issue 10 is not exploited yet).
+`prove_rate` bisects on ``alpha`` for the largest proven rate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from .._errors import PbcError
+from .._rigorous._arb import ArbBackend
+from .._rigorous._bnb import BoxProver, _Tree
+from .._rigorous._interval import IntervalBackend
+
+__all__ = ["Proof", "prove_claim", "prove_rate", "ASSUMPTIONS"]
+
+#: What every proof assumes (reported in `Proof.assumptions`).
+ASSUMPTIONS = (
+    "The model proven is the closed loop (16)-(17) as computed by ClosedLoop.Fd, Md_inv and Ud, with U_d tilted by "
+    "its own gradient at q* (U_d(q) - grad U_d(q*).(q - q*), the tilt evaluated inside the proof): q* is then an "
+    "exact equilibrium, and the tilted model equals the design's whenever its equilibrium constants (kappa of "
+    "(22)) are exact; the float model's |grad U_d(q*)| is reported.",
+    "Constants are enclosed where they enter the traced JAX program, as the tightest interval holding both the float "
+    "and its shortest decimal repr (9.81 is the decimal 9.81); constants a model computes in Python before tracing "
+    "are enclosed as those floats. alpha, c, theta and the region's half-widths are exact floats.",
+    "The screen trusts numpy's IEEE 754 double + - * / sqrt with one-ulp outward rounding and libm sin/cos/exp "
+    "widened by 4 ulps; every leaf it accepts is re-proven in arb ball arithmetic (python-flint), which alone "
+    "decides: the proof trusts arb and python-flint's bindings.",
+    "The JAX tracer (jax.make_jaxpr, jax.hessian) is trusted to produce a program computing S, Sdot and their "
+    "derivatives (custom JVP rules of the model, e.g. d(M^-1) = -M^-1 dM M^-1, are taken as exact derivatives); "
+    "the interpreter encloses that program.",
+    "Near x* the proof uses Taylor's formula with integral remainder, V(z) = z^T Q z with Q in (1/2)[Hess V] over "
+    "the hull of the box and x*, valid because V(x*) = 0 and grad V(x*) = 0 hold exactly in the tilted model; the "
+    "model is taken C^2 on the region.",
+)
+
+
+@dataclass
+class Proof:
+    """Result of `prove_claim` / `prove_rate`.
+
+    Attributes
+    ----------
+    status : {"proven", "refuted", "inconclusive"}
+    alpha : float
+        The rate claimed (for `prove_rate`: the last rate tried).
+    proven_rate : float
+        The largest ``alpha`` proven (NaN if none).
+    level : float
+        ``c`` of ``Omega_c``.
+    witness : dict or None
+        For "refuted": ``state`` (original coordinates ``(qq, pp)``), the part
+        it refutes, and ``S``, ``Sdot``, ``V`` re-evaluated in arb at 128 bits.
+    k1, k2 : float
+        Proven ``S / ||x - x*||^2`` bounds on ``Omega_c`` (region coordinates).
+    boxes, max_depth : int
+        Boxes examined (faces and set), deepest bisection level.
+    seconds : float
+    arithmetic : str
+    assumptions : tuple of str
+    parts : dict
+        Status of (a) faces, (b) envelope, (c) decrease.
+    """
+
+    status: str
+    alpha: float
+    proven_rate: float
+    level: float
+    witness: Optional[dict] = None
+    k1: float = float("nan")
+    k2: float = float("nan")
+    boxes: int = 0
+    max_depth: int = 0
+    seconds: float = 0.0
+    arithmetic: str = ""
+    assumptions: tuple = ASSUMPTIONS
+    parts: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+    leaves: Any = field(default=None, repr=False)  # (lo, hi, kinds) of the proof's partition (not serialized)
+
+    def to_dict(self) -> dict:
+        """Plain JSON (NaN as None)."""
+
+        def f(x):
+            return float(x) if x is not None and np.isfinite(x) else None
+
+        w = None
+        if self.witness is not None:
+            w = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in self.witness.items()}
+        return {
+            "status": self.status,
+            "alpha": f(self.alpha),
+            "proven_rate": f(self.proven_rate),
+            "level": f(self.level),
+            "witness": w,
+            "k1": f(self.k1),
+            "k2": f(self.k2),
+            "envelope_constant": f(np.sqrt(self.k2 / self.k1)) if self.k1 > 0 else None,
+            "boxes": int(self.boxes),
+            "max_depth": int(self.max_depth),
+            "seconds": round(self.seconds, 3),
+            "arithmetic": self.arithmetic,
+            "assumptions": list(self.assumptions),
+            "parts": dict(self.parts),
+            "info": {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool, list))},
+        }
+
+
+# ----------------------------------------------------------------------------- S and Sdot of the closed loop
+def _model_functions(cl, fam, coordinates):
+    """``S(z, theta)``, ``Sdot(z, theta)`` with ``z`` the region's coordinates centred at ``x*``."""
+    import jax
+    import jax.numpy as jnp
+
+    cf = fam.cf
+    n = cl.n
+    qs = jnp.asarray(cl.q_star)
+    kind = fam.kind
+    phi_fn = fam.phi_fn
+    at = kind == "phi" and getattr(fam, "phi_spec", None) == "AT"
+
+    def tilt():
+        return jax.grad(cl.Ud)(qs)
+
+    def S_orig(w, th):
+        e, pp = w[:n], w[n:]
+        qq = qs + e
+        gs = tilt()
+        g = jax.grad(cl.Ud)(qq) - gs
+        H = 0.5 * pp @ (cl.Md_inv(qq) @ pp) + (cl.Ud(qq) - cl.Ud(qs)) - gs @ e
+        if kind == "ATK" or at:
+            Ap = cl.system.Minv(qq) @ pp  # A p = M^-1 pp (36)-(37)
+        if kind == "phi" and at:
+            C = jnp.atleast_1d(Ap @ g)
+        elif kind == "phi":
+            p = cf.T_orig(qq).T @ pp
+            C = jnp.atleast_1d(p @ (phi_fn(e) @ g))
+        elif kind == "constant":
+            p = cf.T_orig(qq).T @ pp
+            C = jnp.outer(p, g).reshape(-1)
+        else:
+            C = jnp.outer(Ap, g).reshape(-1)
+        return H + C @ th
+
+    def field_orig(w):
+        e, pp = w[:n], w[n:]
+        qq = qs + e
+        gs = tilt()
+        Hd = lambda q, p: 0.5 * p @ (cl.Md_inv(q) @ p) + cl.Ud(q) - gs @ q  # noqa: E731
+        gq, gp = jax.grad(Hd, argnums=(0, 1))(qq, pp)
+        return cl.Fd(qq, pp) @ jnp.concatenate([gq, gp])
+
+    def Sd_orig(w, th):
+        return jax.jvp(lambda v: S_orig(v, th), (w,), (field_orig(w),))[1]
+
+    if coordinates == "original":
+        return S_orig, Sd_orig
+    if coordinates != "canonical":
+        raise PbcError(f"region.coordinates must be 'original' or 'canonical'; got {coordinates!r}")
+    xs = jnp.concatenate([qs, jnp.zeros(n)])
+
+    def to_w(z):
+        return cf.from_canonical(z) - xs
+
+    return (lambda z, th: S_orig(to_w(z), th)), (lambda z, th: Sd_orig(to_w(z), th))
+
+
+_CACHE: dict = {}
+
+
+def _prover(cl, fam, theta, region, near_factor=1.0) -> BoxProver:
+    n = cl.n
+    h = np.asarray(region.half_widths(n), dtype=np.float64)
+    key = (id(cl), id(fam), region.coordinates, h.tobytes(), np.asarray(theta, float).tobytes())
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is cl and hit[1] is fam:
+        return hit[2]
+    S, Sd = _model_functions(cl, fam, region.coordinates)
+    pr = BoxProver(S, Sd, theta, h, near_factor=near_factor)
+    if len(_CACHE) > 16:
+        _CACHE.clear()
+    _CACHE[key] = (cl, fam, pr)
+    return pr
+
+
+def _resolve(closed_loop, lyapunov):
+    """``(family, theta)`` from a `Lyapunov`, a ``(LyapunovFamily, theta)`` pair or a ``(Certificate, which)`` pair."""
+    from ._lyapunov import Lyapunov, LyapunovFamily
+
+    if isinstance(lyapunov, Lyapunov):
+        spec = lyapunov.phi_const if lyapunov.phi_spec is None else lyapunov.phi_spec
+        return LyapunovFamily(lyapunov.cf, "phi", spec), np.atleast_1d(np.asarray(lyapunov.eps, float))
+    fam, theta = lyapunov
+    if not isinstance(fam, LyapunovFamily):
+        raise PbcError("lyapunov must be a Lyapunov, or a pair (LyapunovFamily, theta).")
+    return fam, np.asarray(theta, float).reshape(-1)
+
+
+# ----------------------------------------------------------------------------- falsification (float) + arb check
+def _falsify(pr: BoxProver, alpha, level, seed=0, n=4096, faces=False):
+    """Sampled search for a witness (float), confirmed in arb; returns a witness dict or None."""
+    from scipy.stats import qmc
+
+    d, h = pr.d, pr.h
+    rng = np.random.default_rng(seed)
+    u = qmc.Sobol(d, scramble=True, seed=rng).random(n) * 2 - 1
+    if faces:
+        ax = rng.integers(0, d, size=n)
+        u[np.arange(n), ax] = rng.choice([-1.0, 1.0], size=n)
+        pts = u * h
+    else:
+        pts = np.vstack([u * h * s for s in (1.0, 0.3, 0.1, 1e-2, 1e-3)])
+        H = pr.hess0[1] + 2 * alpha * pr.hess0[0]  # Hessian of V at 0: positive directions violate near x*
+        w, vec = np.linalg.eigh(0.5 * (H + H.T))
+        if w[-1] > 0:
+            v = vec[:, -1] / np.max(np.abs(vec[:, -1]) / h)
+            pts = np.vstack([pts] + [s * v for s in np.geomspace(1e-4, 1.0, 13)])
+    for rnd in range(4):
+        S, Sd = (np.asarray(a) for a in pr.point(pts, pr.theta))
+        V = Sd + 2 * alpha * S
+        if faces:
+            score = level - S
+        else:
+            score = np.where(S <= level, V / np.maximum(np.sum((pts / h) ** 2, axis=1), 1e-300), -np.inf)
+        best = np.argsort(-score)[:32]
+        good = best[score[best] >= 0] if faces else best[(score[best] > 0)]
+        for i in good[:8]:
+            w = pr.check_point(pts[i], alpha, level, faces)
+            if w is not None:
+                return dict(w, z=pts[i])
+        if rnd == 3:
+            break
+        sc = 0.05 / 4**rnd
+        c = pts[best[np.isfinite(score[best])]]
+        if len(c) == 0:
+            break
+        cloud = np.repeat(c, 64, axis=0) + rng.normal(scale=sc, size=(64 * len(c), d)) * h
+        if faces:
+            src = np.repeat(c, 64, axis=0)
+            on = np.abs(src) == h
+            cloud = np.where(on, src, cloud)
+        pts = np.vstack([c, np.clip(cloud, -h, h)])
+    return None
+
+
+def _witness_fn(pr, alpha, level, faces):
+    def fn(points):
+        for z in points:
+            w = pr.check_point(z, alpha, level, faces)
+            if w is not None:
+                return dict(w, z=np.asarray(z))
+        return None
+
+    return fn
+
+
+# ----------------------------------------------------------------------------- the session: faces once, tree reused
+class _Session:
+    """One ``(closed loop, S, region, c)``: the faces' proof and the decrease tree, reused across rates."""
+
+    def __init__(self, pr: BoxProver, level: float, k1_floor: float, max_boxes: int, seed: int):
+        self.pr, self.level, self.k1_floor, self.max_boxes, self.seed = pr, float(level), k1_floor, max_boxes, seed
+        self.faces = None  # (status, witness, k-info) once done
+        self.tree: Optional[_Tree] = None
+        self.boxes = 0
+        self.depth = 0
+
+    def _count(self, tree, examined):
+        self.boxes += examined
+        if tree is not None and len(tree.depth):
+            self.depth = max(self.depth, int(tree.depth.max()))
+
+    def prove_faces(self, deadline):
+        if self.faces is not None:
+            return self.faces
+        pr, c = self.pr, self.level
+        w = _falsify(pr, 0.0, c, seed=self.seed, faces=True)
+        if w is not None:
+            self.faces = ("refuted", dict(w, part="(a) S <= c on the region's boundary"))
+            return self.faces
+        root = pr.root(faces=True)
+        self.boxes += len(root.lo)
+        st, tree, kinds, w, ex = pr.grow(
+            root,
+            0.0,
+            c,
+            0.0,
+            deadline=deadline,
+            max_boxes=self.max_boxes,
+            faces=True,
+            witness_fn=_witness_fn(pr, 0.0, c, True),
+        )
+        self._count(tree, ex)
+        if st == "refuted":
+            self.faces = ("refuted", dict(w, part="(a) S <= c on the region's boundary"))
+        elif st == "proven":
+            ok = _confirm(pr, tree, kinds, 0.0, c, 0.0, deadline, self, faces=True)
+            self.faces = ("proven", None) if ok is not None else ("inconclusive", None)
+        else:
+            return ("inconclusive", None)  # not cached: a later call with more time may finish
+        return self.faces
+
+    def screen(self, alpha, deadline):
+        """Screen (numpy intervals) the decrease at ``alpha`` on the persistent tree: (status, kinds, witness)."""
+        pr = self.pr
+        if self.tree is None:
+            self.tree = pr.root(faces=False)
+            self.boxes += 1
+        st, tree, kinds, w, ex = pr.grow(
+            self.tree,
+            alpha,
+            self.level,
+            self.k1_floor,
+            deadline=deadline,
+            max_boxes=self.max_boxes,
+            witness_fn=_witness_fn(pr, alpha, self.level, False),
+        )
+        self.tree = tree
+        self._count(tree, ex)
+        if w is not None:
+            w = dict(w, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
+        return st, kinds, w
+
+
+def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=False, depth=0):
+    """Arb re-proof of every leaf; failed leaves are split, re-screened and re-confirmed (3 levels).
+
+    Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None.
+    """
+    res = pr.confirm(tree.lo, tree.hi, kinds, alpha, level, k1_floor)
+    k1, k2 = res["k1"], res["k2"]
+    bad = np.nonzero(~res["ok"])[0]
+    if len(bad) == 0:
+        return k1, k2
+    if depth >= 3 or time.perf_counter() > deadline:
+        return None
+    sub = tree.take(bad)
+    dim = np.argmax((sub.hi - sub.lo) / pr.h, axis=1)
+    from .._rigorous._bnb import _split
+
+    lo2, hi2 = _split(sub.lo, sub.hi, dim)
+    near = np.zeros(len(lo2), bool) if faces else pr.is_near(lo2, hi2)
+    child = _Tree(lo2, hi2, np.concatenate([sub.depth, sub.depth]) + 1, pr.enclose(lo2, hi2, near))
+    sess.boxes += len(lo2)
+    st, child, ck, _, ex = pr.grow(
+        child, alpha, level, k1_floor, deadline=deadline, max_boxes=sess.max_boxes, faces=faces
+    )
+    sess._count(child, ex)
+    if st != "proven":
+        return None
+    r = _confirm(pr, child, ck, alpha, level, k1_floor, deadline, sess, faces, depth + 1)
+    if r is None:
+        return None
+    return min(k1, r[0]), max(k2, r[1])
+
+
+def _local_rate_of_S(pr: BoxProver) -> float:
+    import scipy.linalg
+
+    HS, HSd = (0.5 * (a + a.T) for a in pr.hess0)
+    if np.linalg.eigvalsh(HS)[0] <= 0:
+        return -np.inf
+    return float(0.5 * scipy.linalg.eigh(-HSd, HS, eigvals_only=True)[0])
+
+
+def _k1_floor(pr, k1_floor):
+    if k1_floor is not None:
+        return float(k1_floor)
+    lam = np.linalg.eigvalsh(0.5 * (pr.hess0[0] + pr.hess0[0].T))[0] / 2
+    return float(max(lam, 0.0) * 0.05)
+
+
+def _result(sess, status, alpha, proven, t0, witness=None, k=(np.nan, np.nan), parts=None, info=None):
+    if witness is not None and "z" in witness:
+        witness = dict(witness, state=_to_state(sess, witness["z"]))
+    arith = (
+        f"{IntervalBackend.name} screen; every leaf re-proven in {ArbBackend.name} (64 bits); witnesses in arb "
+        "at 128 bits"
+    )
+    info = dict(info or {}, grad_Ud_at_q_star=sess.gstar)
+    return Proof(
+        status=status,
+        alpha=float(alpha),
+        proven_rate=float(proven),
+        level=sess.level,
+        witness=witness,
+        k1=float(k[0]),
+        k2=float(k[1]),
+        boxes=sess.boxes,
+        max_depth=sess.depth,
+        seconds=time.perf_counter() - t0,
+        arithmetic=arith,
+        parts=parts or {},
+        info=info,
+    )
+
+
+def _to_state(sess, z):
+    cl, coords = sess.cl, sess.coords
+    n = cl.n
+    z = np.asarray(z, float)
+    if coords == "original":
+        return (np.asarray(cl.x_star) + z).tolist()
+    import jax.numpy as jnp
+
+    return np.asarray(sess.cf.from_canonical(jnp.asarray(z))).tolist() if n else z.tolist()
+
+
+def _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed):
+    if not hasattr(region, "half_widths"):
+        raise PbcError("prove supports Box regions only (a Ball region has no faces to branch on); use a Box.")
+    fam, theta = _resolve(closed_loop, lyapunov)
+    pr = _prover(closed_loop, fam, theta, region)
+    sess = _Session(pr, level, _k1_floor(pr, k1_floor), max_boxes, seed)
+    sess.cl, sess.coords, sess.cf = closed_loop, region.coordinates, fam.cf
+    import jax
+
+    sess.gstar = float(np.max(np.abs(np.asarray(jax.grad(closed_loop.Ud)(closed_loop.q_star)))))
+    return sess
+
+
+def _prove_at(sess, alpha, t0, deadline):
+    """The claim at one ``alpha``: faces, sampled falsifier, screen, arb confirmation."""
+    st, w = sess.prove_faces(deadline)
+    parts = {"(a) faces": st}
+    if st != "proven":
+        return _result(sess, st, alpha, np.nan, t0, w, parts=parts)
+    w = _falsify(sess.pr, alpha, sess.level, seed=sess.seed)
+    if w is not None:
+        parts["(c) decrease"] = "refuted"
+        return _result(
+            sess, "refuted", alpha, np.nan, t0, dict(w, part="(c) Sdot + 2 alpha S > 0 in {S <= c}"), parts=parts
+        )
+    st, kinds, w = sess.screen(alpha, deadline)
+    parts["(c) decrease"] = st
+    if st != "proven":
+        return _result(sess, st, alpha, np.nan, t0, w, parts=parts)
+    k = _confirm(sess.pr, sess.tree, kinds, alpha, sess.level, sess.k1_floor, deadline, sess)
+    if k is None:
+        parts["(c) decrease"] = "inconclusive (arb confirmation)"
+        return _result(sess, "inconclusive", alpha, np.nan, t0, parts=parts)
+    parts["(b) envelope"] = "proven" if k[0] > 0 else "inconclusive"
+    status = "proven" if k[0] > 0 else "inconclusive"
+    res = _result(
+        sess,
+        status,
+        alpha,
+        alpha if status == "proven" else np.nan,
+        t0,
+        k=k,
+        parts=parts,
+        info={
+            "leaves": int(len(sess.tree.lo)),
+            "near_leaves": int(np.sum(kinds == "near")),
+            "outside_leaves": int(np.sum(kinds == "drop")),
+        },
+    )
+    res.leaves = (sess.tree.lo.copy(), sess.tree.hi.copy(), kinds)
+    return res
+
+
+def prove_claim(
+    closed_loop,
+    lyapunov,
+    region,
+    alpha: float,
+    level: float,
+    *,
+    budget_s: float = 60.0,
+    max_boxes: int = 400_000,
+    k1_floor: Optional[float] = None,
+    seed: int = 0,
+) -> Proof:
+    r"""Prove (or refute) a certificate's claim (a)-(c) on ``Omega_c = {x in region : S(x) <= c}``.
+
+    Parameters
+    ----------
+    closed_loop : ClosedLoop
+    lyapunov : Lyapunov or (LyapunovFamily, theta)
+        ``S`` of (2): a `Lyapunov` (its ``eps`` and ``Phi``), or a family and its parameter vector.
+    region : Box
+        In original (default) or canonical coordinates, as in `certify`.
+    alpha : float
+        The claimed rate (1/s, for ``||x - x*||``): ``Sdot <= -2 alpha S``.
+    level : float
+        ``c``.
+    budget_s : float
+        Wall-clock budget; past it the answer is "inconclusive".
+    max_boxes : int
+        Bound on the partition's size.
+    k1_floor : float, optional
+        Leaves must show ``S >= k1_floor |z|^2``; default 5 % of ``lambda_min(Hess S(x*))/2``.
+
+    Returns
+    -------
+    Proof
+        "proven": (a)-(c) hold with the reported ``k1 > 0``, ``k2``; "refuted":
+        ``witness`` is a state where the claim fails, re-evaluated in arb; else "inconclusive".
+    """
+    t0 = time.perf_counter()
+    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed)
+    return _prove_at(sess, float(alpha), t0, t0 + budget_s)
+
+
+def claim_of(certificate, which: str = "best") -> dict:
+    """``closed_loop, lyapunov, region, alpha, level`` of one of a certificate's rates (``"sharp"``, ...)."""
+    rc = certificate.best if which == "best" else getattr(certificate, which)
+    fam, fam_opt = certificate.families
+    if rc.structure in ("constant", "ATK"):
+        lyap = (fam_opt, np.asarray(rc.theta, float).reshape(-1))
+    else:
+        lyap = (fam, np.atleast_1d(np.asarray(rc.epsilon, float)))
+    return {
+        "closed_loop": certificate.closed_loop,
+        "lyapunov": lyap,
+        "region": certificate.region,
+        "alpha": float(rc.rate),
+        "level": float(rc.level),
+        "name": rc.name,
+    }
+
+
+def prove_rate(
+    certificate=None,
+    which: str = "best",
+    *,
+    closed_loop=None,
+    lyapunov=None,
+    region=None,
+    level: Optional[float] = None,
+    alpha_max: Optional[float] = None,
+    budget_s: float = 60.0,
+    rel_tol: float = 2e-3,
+    max_boxes: int = 400_000,
+    k1_floor: Optional[float] = None,
+    adjust_level: bool = True,
+    seed: int = 0,
+) -> Proof:
+    r"""The largest proven rate of ``S`` on ``Omega_c``: bisection on ``alpha``, the tree reused across steps.
+
+    Give a `Certificate` (and ``which`` of its rates) or the parts
+    (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
+    Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
+    from ``0.9 hi``; each step gets at most 30 % of the remaining budget (a step
+    that runs out counts as failed); a confirmed witness lowers ``hi`` to its own
+    ``-Sdot/(2S)``. Only the final rate
+    is re-proven in arb (lower ones are tried if that fails). With ``adjust_level``,
+    a level whose set leaves the region (a face witness with ``S(w) <= c``) is
+    lowered below ``S(w)`` until (a) is proven; ``info`` records the claimed level
+    and the face witness, and ``level`` is the one proven.
+
+    Returns
+    -------
+    Proof
+        ``proven_rate`` (NaN if none), ``status`` of the claim ``alpha_max`` if
+        given (else of the proven rate), ``info["tried"]``: the rates tried.
+    """
+    t0 = time.perf_counter()
+    deadline = t0 + budget_s
+    if certificate is not None:
+        cl = claim_of(certificate, which)
+        closed_loop, lyapunov, region = cl["closed_loop"], cl["lyapunov"], cl["region"]
+        level = cl["level"] if level is None else level
+        alpha_max = cl["alpha"] if alpha_max is None else alpha_max
+    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed)
+    st, w = sess.prove_faces(deadline)
+    level_note = None
+    for _ in range(6):  # the claimed level leaves the region: prove on the largest sublevel set the faces allow
+        if st != "refuted" or not adjust_level:
+            break
+        new_level = float(w["S"]) * (1 - 1e-6)
+        level_note = level_note or {"claimed_level": float(level), "face_witness": _to_state(sess, w["z"])}
+        sess = _session(closed_loop, lyapunov, region, new_level, k1_floor, max_boxes, seed)
+        st, w = sess.prove_faces(deadline)
+    if st != "proven":
+        return _result(
+            sess,
+            st,
+            alpha_max if alpha_max is not None else np.nan,
+            np.nan,
+            t0,
+            w,
+            parts={"(a) faces": st},
+            info=level_note,
+        )
+    hi = _local_rate_of_S(sess.pr)
+    claim_status, claim_witness = None, None
+    if alpha_max is not None and alpha_max > hi:  # above the local rate of S: look for the witness near x*
+        claim_witness = _falsify(sess.pr, alpha_max, sess.level, seed=seed)
+        if claim_witness is not None:
+            claim_witness = dict(claim_witness, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
+            claim_status = "refuted"
+    hi = min(hi, alpha_max) if alpha_max is not None else hi
+    tried, screened, lo = [], [], 0.0
+    a = 0.9 * hi
+    while time.perf_counter() < deadline and hi > 0 and a > 0:
+        remaining = deadline - time.perf_counter()
+        st, kinds, w = sess.screen(a, time.perf_counter() + max(0.3 * remaining, 1.0))  # a hard step ends early
+        tried.append((float(a), st))
+        if st == "proven":
+            screened.append(a)
+            lo = a
+        else:
+            hi = min(a, float(w.get("rate_at_witness", a))) if w is not None else a
+            if w is not None and claim_witness is None and alpha_max is not None and a <= alpha_max:
+                claim_status, claim_witness = "refuted", w
+        if hi - lo <= rel_tol * hi:
+            break
+        a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
+    proof = None
+    for a in sorted(screened, reverse=True):
+        proof = _prove_at(sess, a, t0, deadline + 0.5 * budget_s)  # the final confirmation may overrun by half
+        if proof.status == "proven":
+            break
+    if proof is None or proof.status != "proven":
+        return _result(
+            sess,
+            "inconclusive" if claim_status is None else claim_status,
+            alpha_max if alpha_max is not None else np.nan,
+            np.nan,
+            t0,
+            claim_witness,
+            parts={"(a) faces": "proven"},
+            info={"tried": tried},
+        )
+    if alpha_max is not None:
+        proof.info["claimed_rate"] = float(alpha_max)
+        proof.info["claim_status"] = "proven" if proof.proven_rate >= alpha_max else claim_status or "not proven"
+        if claim_witness is not None and proof.proven_rate < alpha_max:
+            proof.witness = dict(claim_witness, state=_to_state(sess, claim_witness["z"]))
+    proof.info["tried"] = tried
+    if level_note is not None:
+        proof.info.update(level_note)
+        proof.info["level_lowered"] = True
+    proof.seconds = time.perf_counter() - t0
+    return proof

@@ -1,0 +1,38 @@
+"""Rigorous arithmetic over boxes: interval and ball backends, a jaxpr interpreter, PSD tests.
+
+No domain knowledge: this subpackage imports nothing from pbctune but
+`pbctune._errors`. The prover of certificates (`pbctune._certify._proof`)
+builds on it.
+
+* `Interval`, `IntervalBackend`: vectorized numpy intervals, outward rounding (fast path);
+* `ArbBackend` (python-flint arb balls), `MpmathIVBackend` (mpmath ``iv``): rigorous
+  re-confirmation and cross-checks;
+* `evaluate`: a closed jaxpr over enclosures; `UnsupportedPrimitiveError`;
+* `psd_interval`, `psd_arb`, `eig_lower_arb`: positive semidefiniteness of symmetric interval matrices.
+"""
+
+from ._arb import ArbBackend, MpmathIVBackend, arb_bounds, arb_precision, to_arb
+from ._interval import LIBM_ULPS, Interval, IntervalBackend, decimal_enclosure
+from ._jaxpr import UnsupportedPrimitiveError, evaluate, make_closed_jaxpr, register, supported_primitives
+from ._psd import eig_lower_arb, eig_lower_interval, psd_arb, psd_interval
+
+__all__ = [
+    "Interval",
+    "IntervalBackend",
+    "decimal_enclosure",
+    "LIBM_ULPS",
+    "ArbBackend",
+    "MpmathIVBackend",
+    "arb_bounds",
+    "arb_precision",
+    "to_arb",
+    "evaluate",
+    "make_closed_jaxpr",
+    "register",
+    "supported_primitives",
+    "UnsupportedPrimitiveError",
+    "psd_interval",
+    "psd_arb",
+    "eig_lower_arb",
+    "eig_lower_interval",
+]

@@ -1,0 +1,151 @@
+"""Lower bounds on the eigenvalues of symmetric interval matrices (positive semidefiniteness tests).
+
+For a symmetric interval matrix ``[A] = [C - R, C + R]`` (midpoint ``C``,
+radius ``R >= 0``), every symmetric ``A`` in it is ``C + E`` with
+``|E| <= R`` entrywise, hence ``||E||_2 <= rho(R)`` (Perron-Frobenius) and
+
+    lambda_min(A) >= lambda_min(C) - rho(R).
+
+``rho(R) <= max_i (R x)_i / x_i`` for any positive ``x`` (Collatz-Wielandt);
+``x`` is a few power-iteration steps on ``R``. The claim ``lambda_min(A) >= s``
+for all ``A`` is then proven by a Cholesky factorization of
+``C - (rho + s) I`` in arb ball arithmetic whose pivots are all certainly
+positive (`eig_lower_arb`). The numpy version (`eig_lower_interval`) is the
+fast, vectorized screen that proposes ``s``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["eig_lower_interval", "psd_interval", "eig_lower_arb", "psd_arb", "eig_upper_interval"]
+
+
+def _perron_vector(R, iters=8):
+    """Positive approximate Perron vectors of nonnegative symmetric matrices ``R`` (batch, d, d)."""
+    d = R.shape[-1]
+    x = np.ones(R.shape[:-1])
+    for _ in range(iters):
+        y = np.einsum("...ij,...j->...i", R, x)
+        m = y.max(axis=-1, keepdims=True)
+        x = np.where(m > 0, y / np.where(m > 0, m, 1.0), 1.0)
+        x = np.maximum(x, 1e-3)
+    return x if d else x
+
+
+def _mid_rad(lo, hi):
+    lo = np.maximum(lo, np.swapaxes(lo, -1, -2))  # the true matrix is symmetric: intersect with the transpose
+    hi = np.minimum(hi, np.swapaxes(hi, -1, -2))
+    C = 0.5 * (lo + hi)
+    R = np.nextafter(np.maximum(hi - C, C - lo), np.inf)
+    return C, R, np.any(lo > hi, axis=(-1, -2))
+
+
+def eig_lower_interval(lo, hi):
+    """Approximate lower bounds of ``lambda_min`` over symmetric interval matrices (fast screen, float).
+
+    Parameters
+    ----------
+    lo, hi : ndarray (batch, d, d)
+
+    Returns
+    -------
+    ndarray (batch,)
+        ``lambda_min(C) - rho(R)`` less a relative safety margin; ``-inf``
+        where an entry is unbounded. Not rigorous by itself (float
+        eigenvalues): confirm with `eig_lower_arb`.
+    """
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    fin = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-1, -2))
+    lo = np.where(fin[..., None, None], lo, 0.0)
+    hi = np.where(fin[..., None, None], hi, 0.0)
+    C, R, empty = _mid_rad(lo, hi)
+    x = _perron_vector(R)
+    rho = np.max(np.einsum("...ij,...j->...i", R, x) / x, axis=-1)
+    lam = np.linalg.eigvalsh(C)[..., 0]
+    scale = np.abs(C).sum(axis=(-1, -2)) + rho
+    out = lam - rho - 1e-12 * scale
+    return np.where(fin & ~empty, out, -np.inf)
+
+
+def eig_upper_interval(lo, hi):
+    """Approximate upper bounds of ``lambda_max`` over symmetric interval matrices (fast screen)."""
+    return -eig_lower_interval(-np.asarray(hi, float), -np.asarray(lo, float))
+
+
+def psd_interval(lo, hi, shift=0.0):
+    """Fast screen: whether every symmetric matrix in ``[lo, hi]`` appears to have ``lambda_min >= shift``."""
+    return eig_lower_interval(lo, hi) >= shift
+
+
+def _arb_cholesky_positive(Mx):
+    """Whether the arb matrix (list of lists) is certainly positive definite: a Cholesky with certain pivots."""
+    d = len(Mx)
+    L = [[None] * d for _ in range(d)]
+    for j in range(d):
+        s = Mx[j][j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        if not (s > 0):
+            return False
+        r = s.sqrt()
+        L[j][j] = r
+        for i in range(j + 1, d):
+            t = Mx[i][j]
+            for k in range(j):
+                t = t - L[i][k] * L[j][k]
+            L[i][j] = t / r
+    return True
+
+
+def eig_lower_arb(A, s: float) -> bool:
+    """Prove ``lambda_min(A) >= s`` for every symmetric ``A`` in a matrix of arb balls.
+
+    Parameters
+    ----------
+    A : object ndarray (d, d) of ``flint.arb``
+        Entry enclosures; ``A_ij`` and ``A_ji`` are intersected (the true matrix is symmetric).
+    s : float
+        The bound to prove.
+
+    Returns
+    -------
+    bool
+        True only if proven (a Cholesky factorization of ``C - (rho + s) I``
+        with certainly positive pivots, ``C`` the ball midpoints and ``rho`` a
+        rigorous upper bound on the spectral radius of the radius matrix).
+    """
+    from flint import arb
+
+    A = np.asarray(A, dtype=object)
+    d = A.shape[0]
+    if d == 0:
+        return True
+    C = [[None] * d for _ in range(d)]
+    Rf = np.zeros((d, d))
+    Ra = [[None] * d for _ in range(d)]
+    for i in range(d):
+        for j in range(d):
+            a, b = A[i, j], A[j, i]
+            if not (a.is_finite() and b.is_finite()) or not a.overlaps(b):
+                return False
+            c = a.intersection(b)
+            C[i][j] = c.mid()
+            Ra[i][j] = c.rad()
+            Rf[i, j] = float(c.rad())
+    x = _perron_vector(Rf[None])[0]
+    rho = arb(0)
+    for i in range(d):
+        t = arb(0)
+        for j in range(d):
+            t = t + Ra[i][j] * arb(float(x[j]))
+        rho = rho.max(t / arb(float(x[i])))
+    rho = arb(rho.upper())
+    shift = rho + arb(float(s))
+    Mx = [[C[i][j] - (shift if i == j else 0) for j in range(d)] for i in range(d)]
+    return _arb_cholesky_positive(Mx)
+
+
+def psd_arb(A) -> bool:
+    """Prove every symmetric matrix in the arb-ball matrix ``A`` positive definite (hence semidefinite)."""
+    return eig_lower_arb(A, 0.0)

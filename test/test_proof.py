@@ -1,0 +1,131 @@
+"""The prover (issue 10): a proven claim survives a dense search, false claims are refuted with witnesses."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pbctune as pb
+from pbctune._certify._proof import _prover, prove_claim, prove_rate
+from pbctune._rigorous import MpmathIVBackend, evaluate
+from pbctune._rigorous._psd import eig_lower_interval
+
+#: the sharp certificate of the pendulum loop of issue 10 (default region): eps, level, claimed rate
+EPS, LEVEL, SHARP = 0.03501824303010746, 0.029053176077638597, 1.9885593234432575
+
+
+@pytest.fixture(scope="module")
+def pend():
+    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
+    fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
+    return cl, fam, pb.default_region(cl)
+
+
+def _package_S_Sdot(cl, fam, theta, X_orig):
+    """S and Sdot from the package's own formulas (LyapunovFamily.terms, (8)) in canonical coordinates."""
+    cf = fam.cf
+
+    def one(xo):
+        H, C, Hd, Cd, _ = fam.terms(cf.to_canonical(xo))
+        return H + C @ theta, Hd + Cd @ theta
+
+    return (np.asarray(a) for a in jax.jit(jax.vmap(one))(jnp.asarray(X_orig)))
+
+
+def _mpmath_recheck(pr, lo, hi, kinds, alpha, level):
+    """Second arithmetic (mpmath iv) on the proof's leaves: each leaf's own test holds again."""
+    th = pr.theta
+    for i in range(len(lo)):
+        bk = MpmathIVBackend(1)
+        args = lambda a, b: [bk.from_bounds(a[None], b[None]), bk.exact(th)]  # noqa: E731
+        if kinds[i] == "near":
+            HS, HSd = evaluate(pr.J2, bk, args(np.minimum(lo[i], 0), np.maximum(hi[i], 0)))
+            a, b = bk.bounds(HSd + 2 * alpha * HS)
+            assert eig_lower_interval(-b, -a)[0] >= 0
+            continue
+        m = 0.5 * (lo[i] + hi[i])
+        r = np.nextafter(np.maximum(hi[i] - m, m - lo[i]), np.inf)
+        S_box, _ = evaluate(pr.J0, bk, args(lo[i], hi[i]))
+        Sm, Sdm = evaluate(pr.J0, bk, args(m, m))
+        gS, gSd = evaluate(pr.J1, bk, args(lo[i], hi[i]))
+        if kinds[i] == "drop":
+            s_mv = bk.bounds(Sm)[0][0] - np.sum(np.max(np.abs(np.stack(bk.bounds(gS))), axis=0)[0] * r)
+            assert max(bk.bounds(S_box)[0][0], s_mv) > level
+        else:
+            glo, ghi = bk.bounds(gSd + 2 * alpha * gS)
+            vhi = bk.bounds(Sdm + 2 * alpha * Sm)[1][0] + np.sum(np.maximum(np.abs(glo), np.abs(ghi))[0] * r)
+            assert vhi < 0
+
+
+def test_pendulum_claim_proven_and_dense_grid_agrees(pend):
+    cl, fam, region = pend
+    alpha, level = 1.7, 0.029
+    pf = prove_claim(cl, (fam, [EPS]), region, alpha, level, budget_s=120)
+    assert pf.status == "proven", pf.to_dict()
+    assert pf.k1 > 0 and pf.k2 >= pf.k1 and pf.parts["(a) faces"] == "proven"
+    # dense grid of the region with the package's own S and Sdot (formula (8)): no violation in {S <= c}
+    h = region.half_widths(1)
+    g = np.linspace(-1, 1, 301)
+    Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
+    S, Sd = _package_S_Sdot(cl, fam, np.array([EPS]), np.asarray(cl.x_star) + Z)
+    inside = S <= level
+    assert inside.sum() > 1000
+    assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
+    r2 = np.sum(Z**2, axis=1)
+    nz = inside & (r2 > 0)
+    assert np.all(S[nz] >= pf.k1 * r2[nz] * (1 - 1e-9)) and np.all(S[nz] <= pf.k2 * r2[nz] * (1 + 1e-9))
+    # a second arithmetic re-checks a sample of the leaves (all near-equilibrium leaves among them)
+    lo, hi, kinds = pf.leaves
+    pr = _prover(cl, fam, np.array([EPS]), region)
+    pick = np.unique(
+        np.concatenate(
+            [np.nonzero(kinds == "near")[0][:6], np.nonzero(kinds == "drop")[0][:4], np.nonzero(kinds == "far")[0][:10]]
+        )
+    )
+    _mpmath_recheck(pr, lo[pick], hi[pick], kinds[pick], alpha, level)
+
+
+def _check_witness(cl, fam, pf, alpha, level, part):
+    assert pf.status == "refuted", pf.to_dict()
+    w = pf.witness
+    assert w["part"].startswith(part)
+    S, Sd = _package_S_Sdot(cl, fam, np.array([EPS]), np.asarray(w["state"])[None])
+    assert S[0] <= level * (1 + 1e-12)
+    if part == "(c)":
+        assert Sd[0] + 2 * alpha * S[0] > 0 and w["V"] > 0
+
+
+def test_rate_above_true_local_rate_is_refuted(pend):
+    cl, fam, region = pend
+    alpha = 1.01 * pb.local_rate(cl)
+    pf = prove_claim(cl, (fam, [EPS]), region, alpha, 0.029, budget_s=60)
+    _check_witness(cl, fam, pf, alpha, 0.029, "(c)")
+
+
+def test_level_leaving_the_region_is_refuted(pend):
+    cl, fam, region = pend
+    pf = prove_claim(cl, (fam, [EPS]), region, 1.0, 2 * LEVEL, budget_s=60)
+    _check_witness(cl, fam, pf, 1.0, 2 * LEVEL, "(a)")
+    assert np.any(
+        np.isclose(
+            np.abs(np.asarray(pf.witness["state"]) - np.asarray(cl.x_star)), region.half_widths(1), rtol=0, atol=0
+        )
+    )
+
+
+def test_issue_sharp_overclaim_is_refuted(pend):
+    """The sharp certificate of issue 10 (1.988559 1/s at its level): its set already leaves the region."""
+    cl, fam, region = pend
+    pf = prove_claim(cl, (fam, [EPS]), region, SHARP, LEVEL, budget_s=60)
+    assert pf.status == "refuted"
+
+
+@pytest.mark.slow
+def test_pendulum_proven_rate_below_sampled_and_true():
+    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
+    cert = pb.certify(cl, optimize=False, empirical=False)
+    pf = prove_rate(cert, "sharp", budget_s=300)
+    assert pf.status == "proven"
+    assert 0.95 * cert.sharp.rate <= pf.proven_rate <= cert.sharp.rate <= cert.true_local_rate

@@ -1,0 +1,182 @@
+"""The rigorous layer: the jaxpr interpreter encloses the true values (mpmath at 40 digits), refuses what it
+does not cover, and the PSD test proves what it claims."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mpmath
+import numpy as np
+import pytest
+
+import pbctune  # noqa: F401  (float64)
+from pbctune._rigorous import (
+    ArbBackend,
+    IntervalBackend,
+    MpmathIVBackend,
+    UnsupportedPrimitiveError,
+    arb_bounds,
+    decimal_enclosure,
+    eig_lower_arb,
+    evaluate,
+    make_closed_jaxpr,
+    to_arb,
+)
+
+mp = mpmath.mp
+mp.dps = 40
+D = mp.mpf
+
+
+@jax.custom_jvp
+def _softplus(x):
+    return jnp.log(1.0 + jnp.exp(x))
+
+
+_softplus.defjvp(lambda p, t: (_softplus(p[0]), t[0] / (1.0 + jnp.exp(-p[0]))))
+
+
+def _chol2(a, b, c):
+    l11 = jnp.sqrt(a)
+    l21 = b / l11
+    return l11, l21, jnp.sqrt(c - l21 * l21)
+
+
+# (jax function of x (3,), mpmath function of a list of 3 mpf, box centre, half-width) -- decimals in mpmath
+CASES = {
+    "arith": (
+        lambda x: (x[0] + 0.16) * x[1] - x[2] / (2.5 + x[0]) - (-x[1]),
+        lambda x: (x[0] + D("0.16")) * x[1] - x[2] / (D("2.5") + x[0]) + x[1],
+    ),
+    "powers": (
+        lambda x: x[0] ** 2 + x[1] ** 3 - x[2] ** 4 + x[0] ** -2 + jnp.power(x[1], 2.0),
+        lambda x: x[0] ** 2 + x[1] ** 3 - x[2] ** 4 + x[0] ** -2 + x[1] ** 2,
+    ),
+    "sqrt": (
+        lambda x: jnp.sqrt(1.0 + x[0] ** 2) + jax.lax.rsqrt(2.0 + x[1]) + jnp.abs(x[2]),
+        lambda x: mp.sqrt(1 + x[0] ** 2) + 1 / mp.sqrt(2 + x[1]) + abs(x[2]),
+    ),
+    "trig": (
+        lambda x: jnp.sin(9.81 * x[0]) * jnp.cos(x[1]) + jnp.sin(x[2] + 3.0),
+        lambda x: mp.sin(D("9.81") * x[0]) * mp.cos(x[1]) + mp.sin(x[2] + 3),
+    ),
+    "explog": (
+        lambda x: jnp.exp(x[0]) * jnp.log(2.0 + x[1]) + jnp.tanh(x[2]),
+        lambda x: mp.exp(x[0]) * mp.log(2 + x[1]) + mp.tanh(x[2]),
+    ),
+    "linalg": (
+        lambda x: jnp.sum((jnp.outer(x, x) + jnp.eye(3) * 0.3) @ jnp.array([0.1, -0.2, 0.7])) + jnp.dot(x, x[::-1]),
+        lambda x: (
+            sum(
+                sum((x[i] * x[j] + (D("0.3") if i == j else 0)) * [D("0.1"), D("-0.2"), D("0.7")][j] for j in range(3))
+                for i in range(3)
+            )
+            + sum(x[i] * x[2 - i] for i in range(3))
+        ),
+    ),
+    "structure": (
+        lambda x: (
+            jnp.concatenate([x[:2].reshape(2, 1), x[1:].reshape(2, 1)], axis=1).T.sum(axis=0).max()
+            + jnp.squeeze(jnp.expand_dims(x, 0)[:, 1:2])
+            + jnp.pad(x, (1, 2)).sum()
+            + jnp.split(x, [1])[1].min()
+            + jax.lax.dynamic_slice(x, (1,), (2,))[0]
+        ),
+        lambda x: max(x[0] + x[1], x[1] + x[2]) + x[1] + sum(x) + min(x[1], x[2]) + x[1],
+    ),
+    "select": (
+        lambda x: (
+            jnp.where(x[0] > 0.5, x[1], -x[1]) + jnp.maximum(x[1], x[2]) + jnp.minimum(x[0], 0.2) + jnp.sign(x[2] + 3.0)
+        ),
+        lambda x: (x[1] if x[0] > D("0.5") else -x[1]) + max(x[1], x[2]) + min(x[0], D("0.2")) + 1,
+    ),
+    "calls": (
+        lambda x: jax.jit(lambda y: y * 2.0)(x[0]) + _softplus(x[1]) + jax.grad(_softplus)(x[2]) + jnp.arange(3.0) @ x,
+        lambda x: 2 * x[0] + mp.log(1 + mp.exp(x[1])) + 1 / (1 + mp.exp(-x[2])) + x[1] + 2 * x[2],
+    ),
+    "cholesky": (
+        lambda x: sum(_chol2(2.0 + x[0] ** 2, 0.3 * x[1], 1.5 + x[2] ** 2)),
+        lambda x: (
+            lambda l11: l11 + D("0.3") * x[1] / l11 + mp.sqrt(D("1.5") + x[2] ** 2 - (D("0.3") * x[1] / l11) ** 2)
+        )(mp.sqrt(2 + x[0] ** 2)),
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_interval_encloses_true_values(name):
+    """Every enclosure (numpy intervals, arb, mpmath iv) contains the 40-digit value at 64 points per box."""
+    fj, fm = CASES[name]
+    cj = make_closed_jaxpr(fj, jnp.full(3, 0.3))
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(0.1, 1.0, size=(6, 3)) * rng.choice([-1, 1], size=(6, 3))
+    centres[:, 0] = np.abs(centres[:, 0]) + 0.05  # keep x0 away from 0 (x0^-2)
+    rad = rng.uniform(1e-3, 0.05, size=(6, 3))
+    lo, hi = centres - rad, centres + rad
+    bounds = []
+    for B in (IntervalBackend, ArbBackend, MpmathIVBackend):
+        bk = B(len(lo))
+        (out,) = evaluate(cj, bk, [bk.from_bounds(lo, hi)])
+        assert not bk.invalid.any()
+        bounds.append(arb_bounds(out) if B is ArbBackend else bk.bounds(out))
+    for k in range(len(lo)):
+        pts = lo[k] + (hi[k] - lo[k]) * rng.uniform(size=(64, 3))
+        pts[:2] = [lo[k], hi[k]]
+        for x in pts:
+            v = fm([D(float(t)) for t in x])
+            for blo, bhi in bounds:
+                assert D(float(blo[k])) <= v <= D(float(bhi[k])), (name, x, v, blo[k], bhi[k])
+
+
+def test_decimal_constants_enclosed_as_decimals():
+    lo, hi = decimal_enclosure(np.array([0.16, 9.81, 0.5, 3.0]))
+    for f, a, b in zip(["0.16", "9.81", "0.5", "3"], lo, hi):
+        assert D(float(a)) <= D(f) <= D(float(b))
+    assert lo[2] == hi[2] == 0.5 and lo[3] == hi[3] == 3.0
+    assert hi[0] == np.nextafter(lo[0], np.inf)
+
+
+def test_outward_rounding_one_third():
+    bk = IntervalBackend(1)
+    one, three = bk.exact(np.array(1.0)), bk.exact(np.array(3.0))
+    q = bk.div(one, three)
+    assert q.lo[0] < D(1) / 3 < q.hi[0]
+    s = bk.reduce_sum(bk.exact(np.full(1000, 0.1)), (1,))  # 1000 x fl(0.1)
+    assert s.lo[0] <= D(float(0.1)) * 1000 <= s.hi[0]
+
+
+def test_division_by_zero_and_sqrt_domain_flag_the_box():
+    cj = make_closed_jaxpr(lambda x: 1.0 / x[0] + jnp.sqrt(x[1]), jnp.ones(2))
+    bk = IntervalBackend(3)
+    lo = np.array([[-0.1, 1.0], [1.0, -0.1], [1.0, 1.0]])
+    (out,) = evaluate(cj, bk, [bk.from_bounds(lo, lo + 0.2)])
+    assert bk.invalid.tolist() == [True, True, False]
+
+
+@pytest.mark.parametrize(
+    "fn,prim",
+    [
+        (lambda x: jnp.arctan2(x[0], x[1]), "atan2"),
+        (lambda x: jnp.sort(x)[0], "sort"),
+        (lambda x: jax.lax.erf(x[0]), "erf"),
+    ],
+)
+def test_uncovered_primitive_is_refused_by_name(fn, prim):
+    cj = make_closed_jaxpr(fn, jnp.ones(2))
+    bk = IntervalBackend(1)
+    with pytest.raises(UnsupportedPrimitiveError, match=f"'{prim}'"):
+        evaluate(cj, bk, [bk.from_bounds(np.zeros((1, 2)), np.ones((1, 2)))])
+
+
+def test_psd_arb_proves_exactly_what_holds():
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        Q, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+        w = rng.uniform(0.5, 2.0, size=4)
+        A = Q @ np.diag(w) @ Q.T
+        A = 0.5 * (A + A.T)
+        rad = 1e-3
+        balls = to_arb(A - rad, A + rad)
+        lam = np.linalg.eigvalsh(A)[0]
+        assert eig_lower_arb(balls, lam - 4 * 4 * rad - 1e-9)  # ||R||_2 <= 4 rad for a 4x4 radius matrix
+        assert not eig_lower_arb(balls, lam + 1e-6)  # no matrix of the set has lambda_min above the midpoint's
