@@ -104,8 +104,8 @@ def test_certify_bad_input_exit_code_and_message(capsys, argv, needle):
 
 
 def test_certify_refuses_uncertifiable_loop(capsys):
-    # the inertia-wheel pendulum without natural damping fails C3 (Section 3.4)
-    rc, _, err = _run(capsys, ["certify", "--model", "iwp", "--json", "--samples", "256"])
+    # the inertia-wheel pendulum without natural damping fails C3 (Section 3.4); the CLI's default has some
+    rc, _, err = _run(capsys, ["certify", "--model", "iwp", "--damping", "0,0", "--json", "--samples", "256"])
     assert rc == 2
     assert "C3" in err
 

@@ -295,7 +295,7 @@ def test_cli_tune_json_and_infeasible(capsys):
         ["tune", "--model", "pendulum", "--rate", "5", "--local", "--kp-max", "1", "--no-simulate", "--json", "--quiet"]
     )
     d = json.loads(capsys.readouterr().out)
-    assert rc == 1 and d["feasible"] is False and "INFEASIBLE" in d["message"]
+    assert rc == 3 and d["feasible"] is False and "INFEASIBLE" in d["message"]
     assert d["best_reachable"]["true_local_rate"] == pytest.approx(2.0, rel=1e-4)
 
 

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._util._options import COORDINATE_CHOICES, check_choice
+from ._guards import check_finite_terms
 from ._pointwise import (
     from_canonical_batch,
     pointwise,
@@ -56,10 +57,13 @@ def _boundary_min(cf, fams, region, HS, Jc, S_of, seed, per_face=48):
                 pts.append(r * cloud / np.linalg.norm(cloud, axis=1, keepdims=True))
     D = np.vstack(pts)
     if region.coordinates == "original":
-        xc = to_canonical_batch(cf, np.asarray(cf.closed_loop.x_star) + D)
+        xo = np.asarray(cf.closed_loop.x_star) + D
+        xc = to_canonical_batch(cf, xo)
     else:
         xc = D
+        xo = np.asarray(from_canonical_batch(cf, jnp.asarray(D)))
     dd = pointwise(region_terms, fams, xc)
+    check_finite_terms(dd, xo, n, "boundary-search points")
     return float(np.min(S_of(dd)))
 
 

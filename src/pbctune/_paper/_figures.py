@@ -98,6 +98,7 @@ def write_figures(result, out_dir) -> dict:
     dict
         Keys ``fig2``, ``fig3``, ``joints``, ``joint_errors``, ``decay``.
     """
+    from .._util._io import atomic_savefig
     from ._section5 import JOINT_NAMES
 
     plt = _plt()
@@ -107,7 +108,7 @@ def write_figures(result, out_dir) -> dict:
 
     def save(fig, key):
         p = os.path.join(out_dir, FIGURES[key][0])
-        fig.savefig(p, dpi=120, bbox_inches="tight")
+        atomic_savefig(fig, p, dpi=120, bbox_inches="tight")
         plt.close(fig)
         paths[key] = p
 

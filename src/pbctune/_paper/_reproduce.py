@@ -2,23 +2,23 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
 
 import numpy as np
 
-from .._errors import PbcError
+from .._errors import InputError, OutputError, PbcError
 from .._loop._spectra import joint_true_rates
 from .._simulate._decay import _tail_envelope, joint_empirical_rates
-from .._util._json import finite_or_none, jsonable
+from .._util._io import MANIFEST, check_output_dir, folder_state, new_run_id, write_manifest
+from .._util._json import finite_or_none, jsonable, write_json
 from .._util._progress import Progress
 from ._claims import check_claims
 from ._results import GainSetResult, ReproduceResult, _g
 from ._section5 import ENVELOPES, PERA_REST_POSE
 
-__all__ = ["reproduce"]
+__all__ = ["reproduce", "outputs"]
 
 
 def _simulate_like(cert, cl, x0, t_final):
@@ -114,6 +114,7 @@ def reproduce(
     figures=True,
     progress=True,
     verbose=False,
+    force=False,
 ) -> ReproduceResult:
     r"""Reproduce Section 5 of the paper: PERA with the gain sets S1-S3 of Table 1.
 
@@ -155,6 +156,15 @@ def reproduce(
         Print progress lines to stderr (or pass each to a callable).
     verbose : bool
         Also forward `certify`'s own progress messages.
+    force : bool
+        Replace an earlier run in ``out_dir`` (complete or not). Without it, a folder that holds
+        any of the files listed in `OUTPUTS` is refused before anything is computed. Only those
+        files are removed or replaced; nothing else in ``out_dir`` is touched.
+
+    Every file is written atomically (temporary file, then rename), and ``manifest.json`` last
+    (run id, version, inputs, files with SHA-256). ``rates.json``, ``claims.json`` and the report
+    carry the same run id. A folder whose manifest is missing or does not match its files holds an
+    interrupted run: the next `reproduce` reports it as incomplete.
 
     Returns
     -------
@@ -162,7 +172,7 @@ def reproduce(
     """
     from .._certify._certify import certify
     from .._loop._pid import pid_pbc
-    from .._util._parse import parse_vector
+    from .._util._parse import parse_count, parse_seed, parse_vector
     from ..models import pera
     from ._section5 import PERA_GAIN_SETS, PERA_Q_STAR
 
@@ -175,8 +185,25 @@ def reproduce(
     q0 = list(PERA_REST_POSE) if q0 is None else parse_vector(q0, 3, "q0")
     if t_final is not None and not (np.isfinite(t_final) and t_final > 0):
         raise PbcError(f"t_final must be a positive number of seconds; got {t_final}.")
-    out_dir = os.fspath(out_dir)
-    os.makedirs(out_dir, exist_ok=True)
+    n_samples = parse_count(n_samples, "n_samples")
+    n_verify = parse_count(n_verify, "n_verify")
+    seed = parse_seed(seed, "seed")
+    if not isinstance(force, (bool, np.bool_)):
+        raise InputError(f"force must be True or False; got {force!r}.")
+    out_dir = _check_out_dir(out_dir, bool(force))
+    run_id = new_run_id()
+    inputs = {
+        "inertia": inertia,
+        "q0": list(map(float, q0)),
+        "t_final": t_final,
+        "n_samples": n_samples,
+        "n_verify": n_verify,
+        "seed": seed,
+        "optimize": bool(optimize),
+        "figures": bool(figures),
+        "rel_tol": rel_tol,
+        "participation_threshold": participation_threshold,
+    }
 
     system = pera() if inertia is None else pera(I1=inertia[0], I2=inertia[1], I3=inertia[2])
     q_star = list(PERA_Q_STAR)
@@ -213,7 +240,13 @@ def reproduce(
         ts = time.perf_counter()
         cprog = (lambda m, _t=tag: say(f"{_t}:     certify: {m}")) if (verbose and progress) else False
         cert = certify(
-            cl, n_samples=n_samples, n_verify=n_verify, optimize=optimize, empirical=True, seed=seed, progress=cprog
+            cl,
+            n_samples=n_samples,
+            n_verify=n_verify,
+            optimize=optimize,
+            empirical=True,
+            seed=seed,
+            progress=cprog,  # pyright: ignore[reportArgumentType]  # certify's progress also takes a callable (its default False is not annotated)
         )
         tc = time.perf_counter() - ts
         say(
@@ -251,6 +284,11 @@ def reproduce(
 
     claims = check_claims(sets, rel_tol)
     rates = _rates_json(system, sets, q_star, q0, t_final, participation_threshold, rel_tol, seed)
+    rates = {"run_id": run_id, **rates}
+    # the run starts writing: an earlier run's files go first (documented names only), its manifest first of all,
+    # so that a folder interrupted from here on has no manifest and is reported as incomplete
+    os.makedirs(out_dir, exist_ok=True)
+    _remove_outputs(out_dir)
     paths = {}
     paths["rates"] = os.path.join(out_dir, "rates.json")
     paths["claims"] = os.path.join(out_dir, "claims.json")
@@ -258,6 +296,7 @@ def reproduce(
     _write_json(
         paths["claims"],
         {
+            "run_id": run_id,
             "rel_tol": rel_tol,
             "verdict_basis": "true local rates of the model",
             "claims": claims,
@@ -288,7 +327,17 @@ def reproduce(
     timings["total"] = time.perf_counter() - T0  # as printed in the report (writing it takes well under 1 s)
     paths.update(write_report(result, out_dir))
     timings["total"] = time.perf_counter() - T0
-    say(f"done in {timings['total']:.1f} s")
+    from .._version import __version__
+
+    paths["manifest"] = write_manifest(
+        out_dir,
+        run_id,
+        command="pbctune reproduce",
+        version=__version__,
+        inputs=jsonable(inputs),
+        files=[v for k, v in paths.items() if k != "manifest"],
+    )
+    say(f"done in {timings['total']:.1f} s (run {run_id})")
     return result
 
 
@@ -339,6 +388,39 @@ def _rates_json(system, sets, q_star, q0, t_final, threshold, rel_tol, seed):
 
 
 def _write_json(path, obj):
-    with open(path, "w") as fh:
-        json.dump(jsonable(obj), fh, indent=2, allow_nan=False)
-        fh.write("\n")
+    write_json(path, obj)
+
+
+def outputs() -> tuple:
+    """The file names `reproduce` writes into its folder (the only ones it removes or replaces)."""
+    from ._figures import FIGURES
+
+    return ("rates.json", "claims.json", *(f for f, _ in FIGURES.values()), "report.md", "report.html", MANIFEST)
+
+
+def _check_out_dir(out_dir, force):
+    """The output folder, checked before any computation (see `reproduce`'s ``force``)."""
+    path = check_output_dir(out_dir, "out_dir", force=True)
+    if not os.path.isdir(path):
+        return path
+    state, detail = folder_state(path, outputs())
+    if state == "empty" or force:
+        return path
+    if state == "complete":
+        raise OutputError(
+            f"out_dir: {path!r} holds a complete earlier run ({detail}); replace it with --force (force=True), "
+            "or choose another folder."
+        )
+    raise OutputError(
+        f"out_dir: {path!r} holds an INCOMPLETE earlier run ({detail}): its files do not belong together. "
+        "Replace it with --force (force=True), or choose another folder."
+    )
+
+
+def _remove_outputs(out_dir):
+    """Remove the documented outputs of an earlier run (the manifest first); other files stay."""
+    names = outputs()
+    for name in (MANIFEST, *names):
+        path = os.path.join(out_dir, name)
+        if os.path.isfile(path) or os.path.islink(path):
+            os.unlink(path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.core
 import numpy as np
 
 from .._errors import GainError
@@ -28,7 +29,7 @@ def as_gain(K, m: int, name: str, *, definite: str) -> np.ndarray | jax.Array:
         if K.ndim == 1:
             return jnp.diag(K)
         return K
-    K = np.asarray(K, dtype=np.float64)
+    K = _numeric_gain(K, m, name)
     if K.ndim == 0:
         K = K * np.eye(m)
     elif K.ndim == 1:
@@ -38,7 +39,7 @@ def as_gain(K, m: int, name: str, *, definite: str) -> np.ndarray | jax.Array:
                 f"give {m} values or an {m}x{m} matrix."
             )
         K = np.diag(K)
-    if K.shape != (m, m):
+    if K.ndim > 2 or K.shape != (m, m):
         raise GainError(f"{name} must be {m}x{m} (or a length-{m} diagonal); got shape {K.shape}.")
     if not np.all(np.isfinite(K)):
         raise GainError(f"{name} contains NaN or inf; give finite gains.")
@@ -55,3 +56,21 @@ def as_gain(K, m: int, name: str, *, definite: str) -> np.ndarray | jax.Array:
     if definite == "psd" and m and lam.min() < -tol:
         raise GainError(f"{name} must be positive semidefinite; its smallest eigenvalue is {lam.min():.3g}.")
     return K
+
+
+def _numeric_gain(K, m: int, name: str) -> np.ndarray:
+    """``K`` as a float array; `GainError` (naming the gain) for strings, None, booleans or ragged rows."""
+    expected = f"a number, a length-{m} diagonal or an {m}x{m} matrix of numbers"
+    if K is None:
+        raise GainError(f"{name} is None; give {expected}.")
+    try:
+        obj = np.asarray(K, dtype=object)
+    except ValueError:
+        raise GainError(f"{name} has rows of different lengths ({K!r}); give {expected}.") from None
+    bad = [v for v in obj.ravel() if isinstance(v, (str, bytes, bool, np.bool_)) or v is None]
+    if bad:
+        raise GainError(f"{name} must hold numbers; got {bad[0]!r} in {K!r}. Give {expected}.")
+    try:
+        return np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise GainError(f"{name} must hold numbers; got {K!r}. Give {expected}.") from None

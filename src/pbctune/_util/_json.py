@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import numpy as np
 
-__all__ = ["jsonable", "finite_or_none"]
+__all__ = ["jsonable", "finite_or_none", "write_json"]
 
 
 def finite_or_none(v):
@@ -16,7 +18,7 @@ def finite_or_none(v):
     return v if np.isfinite(v) else None
 
 
-def jsonable(obj):
+def jsonable(obj) -> Any:
     """Recursively turn dicts, sequences, arrays and numpy scalars into plain JSON values."""
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
@@ -31,3 +33,10 @@ def jsonable(obj):
     if isinstance(obj, np.integer):
         return int(obj)
     return obj
+
+
+def write_json(path, obj) -> str:
+    """Write ``jsonable(obj)`` to ``path`` as indented JSON, atomically (temporary file, then `os.replace`)."""
+    from ._io import atomic_write_json
+
+    return atomic_write_json(path, jsonable(obj))

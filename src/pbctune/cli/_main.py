@@ -8,28 +8,79 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import warnings
+
+import numpy as np
 
 from .._errors import PbcError
-from ._options import add_model_arguments
+from ._model_source import joint_names, joint_table, robot_rows
+from ._options import add_force_argument, add_model_arguments, count, positive_float, seed_type
 from ._registry import MODELS, closed_loop_from_args
 
 __all__ = ["main", "build_parser"]
 
 
 def _region_from_args(args, cl):
-    from .._certify._region import Box, default_region
+    """The region of ``--q-radius``/``--v-radius`` (each validated > 0 by the parser; the other one its default)."""
+    from .._certify._region import default_region
 
-    if args.q_radius is None and args.v_radius is None:
-        return default_region(cl)
-    base = default_region(cl, q_radius=args.q_radius or 0.1, v_radius=args.v_radius or 0.5)
-    return Box(base.q_radius, base.p_radius)
+    q_radius = 0.1 if args.q_radius is None else args.q_radius
+    v_radius = 0.5 if args.v_radius is None else args.v_radius
+    return default_region(cl, q_radius=q_radius, v_radius=v_radius)
+
+
+#: The files ``pbctune certify --out`` writes (the only ones it replaces, with --force).
+CERTIFY_OUTPUTS = ("certificate.json", "certificate.png")
+
+
+def rate_table(cert) -> str:
+    """The rate table of `Certificate.summary`, where a rate that was not computed says so.
+
+    A skipped or failed rate is NaN in the certificate; the table prints "not computed" (and
+    why) instead of ``nan`` next to "certified". The lines below the table are the summary's.
+    """
+    tr = cert.true_local_rate
+    rows = [("true local rate (linearization)", tr, "truth", "")]
+    if np.isfinite(cert.empirical_rate):
+        rows.append(("empirical rate (simulation)", cert.empirical_rate, "truth", ""))
+    else:
+        why = "--no-simulate" if cert.simulation is None else "no decay fit"
+        rows.append(("empirical rate (simulation)", float("nan"), "not computed", why))
+    labels = {
+        "paper": "paper (13) as printed",
+        "corrected": "corrected (13), ERRATA E7",
+        "sharp": f"sharp, Phi = {cert.phi}, best eps",
+        "optimized": f"optimized, Phi {cert.optimized.structure}",
+    }
+    for rc in (cert.paper, cert.corrected, cert.sharp, cert.optimized):
+        if np.isfinite(rc.rate):
+            rows.append((labels[rc.name], rc.rate, "NOT a bound" if not rc.valid else "certified", ""))
+        else:
+            note = rc.note or ""
+            status = "not computed" if (not note or "not computed" in note) else "no certificate"
+            why = "--no-optimize" if note == "not computed" and rc.name == "optimized" else note
+            rows.append((labels[rc.name], float("nan"), status, why if why != "not computed" else ""))
+    summary = cert.summary().splitlines()
+    tail = next((i for i, line in enumerate(summary) if line.startswith("beta_min")), len(summary))
+    lines = summary[:2] + [f"{'rate':38s} {'1/s':>12s} {'% of true':>10s}  status"]
+    for lab, v, st, why in rows:
+        if np.isfinite(v):
+            pct = f"{100 * v / tr:9.2f}%" if tr > 0 else f"{'-':>10s}"
+            lines.append(f"{lab:38s} {v:12.6g} {pct}  {st}")
+        else:
+            lines.append(f"{lab:38s} {'-':>12s} {'-':>10s}  {st}" + (f" ({why})" if why else ""))
+    return "\n".join(lines + summary[tail:])
 
 
 def cmd_certify(args):
     """``pbctune certify``: certificate of one closed loop (table, or JSON with --json)."""
     from .._certify._certify import certify
+    from .._util._io import atomic_write_text, check_output_dir
 
+    if args.out is not None:
+        check_output_dir(args.out, outputs=CERTIFY_OUTPUTS, force=args.force)
     _, _, cl = closed_loop_from_args(args)
     cert = certify(
         cl,
@@ -44,14 +95,15 @@ def cmd_certify(args):
         progress=not args.json and not args.quiet,
     )
     if args.json:
-        print(json.dumps(cert.to_dict(), indent=2))
+        print(json.dumps({**cert.to_dict(), "joint_names": joint_names(cl.system)}, indent=2))
     else:
-        print(cert.summary())
+        print(joint_table(cl))  # joint names, q*, limits, gains (cli/_model_source.py)
+        print(rate_table(cert))
     if args.out:
         import os
 
         os.makedirs(args.out, exist_ok=True)
-        cert.to_json(os.path.join(args.out, "certificate.json"))
+        atomic_write_text(os.path.join(args.out, "certificate.json"), cert.to_json() + "\n")
         if cert.simulation is not None:
             from ._options import save_plot
 
@@ -84,6 +136,7 @@ def cmd_models(args):
             except ImportError as exc:
                 entry["parameters"] = f"unavailable: {exc}"
         rows.append(entry)
+    rows += robot_rows(check=not args.no_params)  # robot:NAME (cli/_model_source.py)
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
@@ -130,20 +183,36 @@ def build_parser():
         description=cmd_certify.__doc__,
     )
     add_model_arguments(c)
-    c.add_argument("--q-radius", type=float, help="region half-width in q - q* per joint, rad (default 0.1)")
-    c.add_argument("--v-radius", type=float, help="region half-width in joint velocity, rad/s (default 0.5)")
+    c.add_argument(
+        "--q-radius",
+        type=positive_float("--q-radius", "rad"),
+        help="region half-width in q - q* per joint, rad, > 0 (default 0.1)",
+    )
+    c.add_argument(
+        "--v-radius",
+        type=positive_float("--v-radius", "rad/s"),
+        help="region half-width in joint velocity, rad/s, > 0 (default 0.5)",
+    )
     c.add_argument("--phi", default="AT", choices=["AT", "Ainv"], help="Phi of (2) for the paper/sharp rates")
     c.add_argument(
         "--structure", default="constant", choices=["constant", "ATK"], help="structure of the optimized eps*Phi"
     )
-    c.add_argument("--samples", type=int, default=4096, help="interior design samples (default 4096)")
-    c.add_argument("--verify-samples", type=int, default=16384, help="fresh verification samples (default 16384)")
+    c.add_argument(
+        "--samples", type=count("--samples"), default=4096, help="interior design samples, >= 1 (default 4096)"
+    )
+    c.add_argument(
+        "--verify-samples",
+        type=count("--verify-samples"),
+        default=16384,
+        help="fresh verification samples, >= 1 (default 16384)",
+    )
     c.add_argument("--no-optimize", action="store_true", help="skip the optimized certificate")
     c.add_argument("--no-simulate", action="store_true", help="skip the empirical rate (simulation)")
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--seed", type=seed_type(), default=0, help="sampling seed, >= 0 (default 0)")
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
     c.add_argument("--out", help="also write certificate.json and certificate.png to this folder")
+    add_force_argument(c, "certificate.json and certificate.png")
     c.set_defaults(func=cmd_certify)
 
     m = sub.add_parser("models", help="list the built-in models and their parameters", description=cmd_models.__doc__)
@@ -171,6 +240,12 @@ def _extra_commands():
         regs.append(r2)
     except ImportError:  # pragma: no cover
         pass
+    from ._cache import register as r_cache  # pbctune cache info|clear (issue 12)
+
+    regs.append(r_cache)
+    from ._sweep import register as r_sweep  # pbctune sweep (issue 14)
+
+    regs.append(r_sweep)
     return regs
 
 
@@ -201,22 +276,70 @@ def _join_negative_values(argv):
     return out
 
 
+#: Exit codes of ``pbctune`` (README, "Errors and exit codes").
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
+#: Where to report an internal failure.
+REPORT_URL = "the pbctune issue tracker"
+
+
+def _one_line_warning(command):
+    """``warnings.showwarning`` that prints ``pbctune CMD: warning: message`` (no source line)."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"pbctune {command}: warning: {message}", file=file or sys.stderr)
+
+    return show
+
+
 def main(argv=None) -> int:
-    """Entry point of the ``pbctune`` command."""
-    parser = build_parser()
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = parser.parse_args(_join_negative_values(argv))
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+    """Entry point of the ``pbctune`` command.
+
+    Exit codes: 0 success; 2 invalid input or no certificate (one line ``pbctune CMD: error: ...``,
+    no traceback; also argparse's usage errors); 130 interrupted (Ctrl-C); 1 an internal failure
+    (a line asking to report it; set ``PBCTUNE_DEBUG=1`` for the traceback). ``pbctune tune`` also
+    ends with 1 when the target rate is out of reach (the best rate is reported).
+    """
+    command = "?"
     try:
-        return int(args.func(args) or 0)
+        parser = build_parser()
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = parser.parse_args(_join_negative_values(argv))
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_INPUT
+        command = args.command
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning(command)
+            return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print(
+            f"pbctune {command}: interrupted (Ctrl-C); files already written are complete, the run is not.",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPT
     except PbcError as exc:
-        print(f"pbctune {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"pbctune {command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
     except ImportError as exc:
-        print(f"pbctune {args.command}: error: {exc}", file=sys.stderr)
-        return 3
+        print(
+            f"pbctune {command}: error: {exc} (an optional dependency is missing: pip install 'pbctune[all]')",
+            file=sys.stderr,
+        )
+        return EXIT_INPUT
+    except BrokenPipeError:  # pragma: no cover - `pbctune ... | head`
+        return EXIT_OK
+    except (SystemExit, GeneratorExit):
+        raise
+    except Exception as exc:  # an internal failure: one line, and how to report it
+        if os.environ.get("PBCTUNE_DEBUG"):
+            raise
+        print(f"pbctune {command}: internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        print(
+            f"pbctune {command}: this is a bug in pbctune, not in your input: please report it to {REPORT_URL} "
+            "with the command line and the output of `pip show pbctune` (PBCTUNE_DEBUG=1 shows the traceback).",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover

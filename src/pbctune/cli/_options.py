@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from ._registry import MODELS
+from ._model_source import add_model_source_arguments
+
+#: Exit code of a command that ran correctly but whose answer is "no": ``pbctune tune`` when the target rate
+#: cannot be reached within the bounds (the best reachable rate is reported). 2 is bad input, 1 an internal failure.
+EXIT_NOT_REACHED = 3
 
 __all__ = ["add_model_arguments"]
 
 
 def add_model_arguments(p, *, gains=True):
     """The model and gain options shared by the commands."""
-    p.add_argument("--model", default="pera", choices=sorted(MODELS), help="built-in model (default pera)")
+    add_model_source_arguments(p)  # --model, --urdf, --lock, --gravity (cli/_model_source.py)
     p.add_argument("--q-star", dest="q_star", help="equilibrium q*, comma list (default: the model's)")
     p.add_argument("--inertia", help="PERA only: I1,I2,I3 in kg m^2 (default 0.03,0.016,0.006, an estimate)")
     if gains:
@@ -44,5 +48,63 @@ def save_plot(plot, path):
     matplotlib.use("Agg")
     axes = plot()
     ax = axes[0] if isinstance(axes, (list, tuple)) or getattr(axes, "ndim", 0) else axes
-    ax.figure.savefig(path, dpi=130, bbox_inches="tight")
+    from .._util._io import atomic_savefig
+
+    atomic_savefig(ax.figure, path, dpi=130, bbox_inches="tight")
+    import matplotlib.pyplot as plt
+
+    plt.close(ax.figure)
     return path
+
+
+# ---------------------------------------------------------------------------------------------- validation
+# which model options apply to which model: `pbctune.cli._applies` (MODEL_OPTIONS, check_model_options)
+
+
+def _arg_type(parse, *a, **kw):
+    """An argparse ``type`` from a parser of `pbctune._util._parse` (its message becomes argparse's)."""
+    import argparse
+
+    from .._errors import PbcError
+
+    def convert(text):
+        try:
+            return parse(text, *a, **kw)
+        except PbcError as exc:
+            msg = str(exc)
+            prefix = f"{a[0]}: " if a and isinstance(a[0], str) else ""
+            raise argparse.ArgumentTypeError(msg[len(prefix) :] if prefix and msg.startswith(prefix) else msg)
+
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
+
+
+def positive_float(what: str, unit: str = ""):
+    """argparse ``type``: a finite number > 0."""
+    from .._util._parse import parse_positive
+
+    return _arg_type(parse_positive, what, unit=unit)
+
+
+def count(what: str, minimum: int = 1):
+    """argparse ``type``: a whole number >= ``minimum``."""
+    from .._util._parse import parse_count
+
+    return _arg_type(parse_count, what, minimum=minimum)
+
+
+def seed_type(what: str = "--seed"):
+    """argparse ``type``: a seed (whole number >= 0)."""
+    from .._util._parse import parse_seed
+
+    return _arg_type(parse_seed, what)
+
+
+def add_force_argument(p, replaced: str) -> None:
+    """``--force``: replace the files of an earlier run in the output folder (``replaced`` names them)."""
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help=f"replace {replaced} of an earlier run in the output folder (otherwise an error; other files "
+        "are never touched)",
+    )

@@ -12,10 +12,12 @@ import time
 
 import numpy as np
 
-from .._errors import PbcError
+from .._errors import OutputError, PbcError
+from .._util._io import atomic_write_text, check_output_dir
 from .._util._json import jsonable
-from .._util._parse import parse_vector
-from ._options import add_model_arguments
+from .._util._parse import parse_count, parse_positive, parse_vector
+from ._model_source import joint_names, joint_table
+from ._options import add_force_argument, add_model_arguments, seed_type
 from ._registry import closed_loop_from_args
 
 __all__ = ["register", "cmd_reproduce", "cmd_simulate", "last_result"]
@@ -35,23 +37,11 @@ def _desc(fn):
 
 
 def _positive(text, what):
-    try:
-        v = float(text)
-    except (TypeError, ValueError) as exc:
-        raise PbcError(f"{what}: expected a number, got {text!r}.") from exc
-    if not (np.isfinite(v) and v > 0):
-        raise PbcError(f"{what}: expected a positive number, got {text!r}.")
-    return v
+    return parse_positive(text, what)
 
 
 def _positive_int(text, what):
-    try:
-        v = int(text)
-    except (TypeError, ValueError) as exc:
-        raise PbcError(f"{what}: expected a whole number, got {text!r}.") from exc
-    if v < 1:
-        raise PbcError(f"{what}: expected a positive whole number, got {text!r}.")
-    return v
+    return parse_count(text, what, minimum=1)
 
 
 # ----------------------------------------------------------------------------- reproduce
@@ -69,7 +59,24 @@ def cmd_reproduce(args):
     samples = _positive_int(args.samples, "--samples")
     verify = _positive_int(args.verify_samples, "--verify-samples")
     t0 = time.perf_counter()
-    res = reproduce(
+    try:
+        res = _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify)
+    except OutputError as exc:
+        raise OutputError(str(exc).replace("out_dir:", "--out:").replace(" (force=True)", "")) from None
+    wall = time.perf_counter() - t0
+    global last_result
+    last_result = res
+    print(res.table())
+    print("")
+    print("wrote:")
+    for key, path in res.paths.items():
+        print(f"  {key:13s} {path}")
+    print(f"run id {res.rates.get('run_id')}, total {wall:.1f} s")
+    return 0
+
+
+def _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify):
+    return reproduce(
         args.out,
         inertia=inertia,
         q0=q0,
@@ -81,17 +88,8 @@ def cmd_reproduce(args):
         figures=not args.no_figures,
         progress=not args.quiet,
         verbose=args.verbose,
+        force=args.force,
     )
-    wall = time.perf_counter() - t0
-    global last_result
-    last_result = res
-    print(res.table())
-    print("")
-    print("wrote:")
-    for key, path in res.paths.items():
-        print(f"  {key:13s} {path}")
-    print(f"total {wall:.1f} s")
-    return 0
 
 
 # ----------------------------------------------------------------------------- simulate
@@ -120,22 +118,75 @@ def _parse_x0(text, n, model):
     )
 
 
+#: Relative resolution a derived time (settling time) must reach on the saved grid before it is printed.
+SETTLING_RESOLUTION = 0.01
+
+
+def _settling(sim, cl, x0, t_final, n_points, kw, rtol, atol):
+    """2 % settling times, resolved to `SETTLING_RESOLUTION` of their value.
+
+    A settling time read off the saved grid is only known to one grid step ``dt``
+    (``t_final / (points - 1)``). Where ``dt`` exceeds 1 % of it, the trajectory is simulated
+    again over ``[0, settling time]`` with as many saved points (at most 4 times). Returns
+    ``(times, resolution)``: per joint the settling time and the grid step it was read on.
+    """
+    from .._simulate._simulate import simulate
+
+    settle = np.asarray(sim.settling_times(tol=0.02)[0], dtype=float)
+    dt = float(sim.t[1] - sim.t[0])
+    res = np.full(settle.shape, dt)
+    e0 = np.abs(sim.joint_errors()[0][0])
+    for _ in range(4):
+        todo = np.isfinite(settle) & (settle > 0) & (res > SETTLING_RESOLUTION * settle)
+        if not todo.any():
+            break
+        horizon = float(settle[todo].max())
+        fine = simulate(cl, x0, horizon, n_points=n_points, rtol=rtol, atol=atol, **kw)
+        e = np.abs(fine.joint_errors()[0])  # (T, n)
+        above = e > 0.02 * np.maximum(e0, 1e-300)
+        T = len(fine.t)
+        last = T - 1 - np.argmax(above[::-1], axis=0)
+        new = np.where(above.any(axis=0), fine.t[np.minimum(last + 1, T - 1)], 0.0)
+        dt_fine = float(fine.t[1] - fine.t[0])
+        settle = np.where(todo, new, settle)
+        res = np.where(todo, dt_fine, res)
+    return settle, res
+
+
+def _fmt_settle(v, r):
+    if not np.isfinite(v):
+        return "not settled"
+    if v > 0 and r > SETTLING_RESOLUTION * v:
+        return f"<= {v:.3g} (not resolved: grid step {r:.3g} s)"
+    return f"{v:.3g}"
+
+
 def cmd_simulate(args):
     """``pbctune simulate``: simulate one closed loop from x0; write a figure and a CSV of the trajectory.
 
     The state is x = (q, p), p the momenta. --x0 takes n numbers (q, at rest) or 2n numbers (q, p).
     Default x0: PERA's rest pose (-2.9, -0.45, 0.01) at rest; for the other models q* + 0.1 rad, at rest.
+    Settling times are resolved to 1 % (re-simulated on a finer grid where the saved one is too coarse);
+    the empirical rate needs 5 saved points in its fit window and is reported as not resolved otherwise.
     """
     from .._loop._spectra import local_rate
     from .._simulate._decay import empirical_rate
     from .._simulate._simulate import simulate
+    from ._registry import model_spec
 
-    spec, system, cl = closed_loop_from_args(args)
-    n = cl.n
     t_final = _positive(args.t, "--t")
     n_points = _positive_int(args.points, "--points")
     if n_points < 2:
         raise PbcError("--points: at least 2 saved points are needed.")
+    rtol = parse_positive(args.rtol, "--rtol")
+    atol = parse_positive(args.atol, "--atol")
+    if rtol >= 1:
+        raise PbcError(f"--rtol: a relative tolerance must be < 1 (e.g. 1e-8); got {args.rtol!r}.")
+    name = model_spec(args).name
+    outputs = (f"simulation_{name}.csv", f"simulation_{name}.png")
+    check_output_dir(args.out, outputs=outputs, force=args.force)
+    spec, system, cl = closed_loop_from_args(args)
+    n = cl.n
     if args.x0 is None:
         x0 = _default_initial_state(spec, cl)
     else:
@@ -149,15 +200,21 @@ def cmd_simulate(args):
     ts = time.perf_counter()
     kw = {} if args.solver is None else {"solver": args.solver}
     try:
-        sim = simulate(cl, x0, t_final, n_points=n_points, rtol=args.rtol, atol=args.atol, **kw)
+        sim = simulate(cl, x0, t_final, n_points=n_points, rtol=rtol, atol=atol, **kw)
+        en = sim.error_norm()[0]
+        settle, settle_res = _settling(sim, cl, x0, t_final, n_points, kw, rtol, atol)
     except ValueError as exc:
         if isinstance(exc, PbcError):
             raise
         raise PbcError(str(exc)) from exc
     wall = time.perf_counter() - ts
-    en = sim.error_norm()[0]
     emp = empirical_rate(sim.t, np.flip(np.maximum.accumulate(np.flip(en))), lo=1e-6, hi=1e-3)
-    settle = sim.settling_times(tol=0.02)[0]
+    emp_note = (
+        None
+        if np.isfinite(emp)
+        else "not resolved: fewer than 5 saved points where ||x - x*|| is between 1e-6 and 1e-3 of its start "
+        "(give a shorter --t or more --points)"
+    )
     os.makedirs(args.out, exist_ok=True)
     base = os.path.join(args.out, f"simulation_{spec.name}")
     m = sim.u.shape[-1]
@@ -169,16 +226,23 @@ def cmd_simulate(args):
         + ["Hd"]
     )
     table = np.column_stack([sim.t, sim.x[0], sim.u[0], sim.Hd[0]])
-    np.savetxt(base + ".csv", table, delimiter=",", header=",".join(header), comments="", fmt="%.17g")
+    import io
+
+    buf = io.StringIO()
+    np.savetxt(buf, table, delimiter=",", header=",".join(header), comments="", fmt="%.17g")
+    atomic_write_text(base + ".csv", buf.getvalue())
     _simulation_figure(sim, cl, truth, base + ".png", system.name)
     summary = {
         "model": system.name,
         "closed_loop": cl.describe(),
         "x0": x0.tolist(),
         "t_final": t_final,
+        "saved_points": n_points,
         "true_local_rate": truth,
         "empirical_rate": emp if np.isfinite(emp) else None,
+        "empirical_rate_note": emp_note,
         "settling_time_2pct": [None if not np.isfinite(v) else float(v) for v in settle],
+        "settling_time_resolution_s": [float(r) for r in settle_res],
         "final_error_norm": float(en[-1]),
         "solver": sim.stats,
         "wall_s": wall,
@@ -187,15 +251,17 @@ def cmd_simulate(args):
     if args.json:
         print(json.dumps(jsonable(summary), indent=2))
         return 0
+    emp_text = f"{emp:.6g} 1/s" if np.isfinite(emp) else emp_note
+    print(joint_table(cl))  # joint names, q*, limits, gains (cli/_model_source.py)
     print(
         f"model {system.name}: true local rate {truth:.6g} 1/s, empirical (tail of ||x - x*||) "
-        f"{emp:.6g} 1/s, final ||x - x*|| = {en[-1]:.3g}"
+        f"{emp_text}, final ||x - x*|| = {en[-1]:.3g}"
     )
     print(
         "2 % settling times [s]: "
-        + ", ".join(f"q{i + 1} {'n/a' if not np.isfinite(v) else f'{v:.3g}'}" for i, v in enumerate(settle))
+        + ", ".join(f"{nm} {_fmt_settle(v, r)}" for nm, v, r in zip(joint_names(system), settle, settle_res))
     )
-    print(f"simulated in {wall:.1f} s ({sim.stats.get('solver')}, rtol {args.rtol:g}, atol {args.atol:g})")
+    print(f"simulated in {wall:.1f} s ({sim.stats.get('solver')}, rtol {rtol:g}, atol {atol:g})")
     print(f"wrote {base}.csv\nwrote {base}.png")
     return 0
 
@@ -210,7 +276,7 @@ def _simulation_figure(sim, cl, truth, path, name):
     fig, axs = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
     qs = np.asarray(cl.q_star)
     for i in range(n):
-        (line,) = axs[0].plot(sim.t, sim.q[0, :, i], lw=1.4, label=f"q{i + 1}")
+        (line,) = axs[0].plot(sim.t, sim.q[0, :, i], lw=1.4, label=joint_names(cl.system)[i])
         axs[0].axhline(qs[i], color=line.get_color(), ls="--", lw=0.8)
     axs[0].set_ylabel("q [rad] (dashed: q*)")
     axs[0].legend(fontsize=8)
@@ -229,7 +295,9 @@ def _simulation_figure(sim, cl, truth, path, name):
     for ax in axs:
         ax.grid(True, which="both", alpha=0.3)
     axs[0].set_title(f"{name}: {cl.describe().get('controller', '')}", fontsize=9)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    from .._util._io import atomic_savefig
+
+    atomic_savefig(fig, path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -257,11 +325,12 @@ def register(subparsers):
         default="16384",
         help="fresh verification samples of each certificate (default 16384)",
     )
-    r.add_argument("--seed", type=int, default=0, help="sampling seed of the certificates (default 0)")
+    r.add_argument("--seed", type=seed_type(), default=0, help="sampling seed of the certificates (default 0)")
     r.add_argument("--no-optimize", action="store_true", help="skip the optimized certificates (faster)")
     r.add_argument("--no-figures", action="store_true", help="write no figures (report without them)")
     r.add_argument("--quiet", action="store_true", help="no progress messages")
     r.add_argument("--verbose", action="store_true", help="also show the certificate's own progress messages")
+    add_force_argument(r, "the files (rates.json, claims.json, figures, report, manifest.json)")
     r.set_defaults(func=cmd_reproduce)
 
     s = subparsers.add_parser(
@@ -283,10 +352,11 @@ def register(subparsers):
         choices=["kvaerno3", "kvaerno4", "kvaerno5", "tsit5", "dopri5", "dopri8"],
         help="integrator (default: pbctune.simulate's, an implicit one: robot closed loops are stiff)",
     )
-    s.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance (default 1e-8)")
-    s.add_argument("--atol", type=float, default=1e-10, help="absolute tolerance (default 1e-10)")
+    s.add_argument("--rtol", default="1e-8", help="relative tolerance, 0 < rtol < 1 (default 1e-8)")
+    s.add_argument("--atol", default="1e-10", help="absolute tolerance, > 0 (default 1e-10)")
     s.add_argument("--out", default="pbctune-out", help="output folder (default ./pbctune-out)")
     s.add_argument("--json", action="store_true", help="print a JSON summary")
     s.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_force_argument(s, "simulation_<model>.csv and .png")
     s.set_defaults(func=cmd_simulate)
     return r, s

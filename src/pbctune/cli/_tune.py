@@ -15,8 +15,10 @@ import sys
 import numpy as np
 
 from .._errors import PbcError
-from .._util._parse import parse_vector
-from ._options import add_model_arguments, save_plot
+from .._util._io import atomic_write_text, check_output_dir
+from .._util._parse import parse_positive, parse_vector
+from ._model_source import joint_table
+from ._options import EXIT_NOT_REACHED, add_force_argument, add_model_arguments, save_plot, seed_type
 from ._registry import closed_loop_from_args
 
 __all__ = ["register", "cmd_tune", "cmd_ratemap"]
@@ -43,7 +45,7 @@ def cmd_tune(args):
     Prints the gains, the certified and true local rates reached, the simulation
     check and which gain to turn next (sensitivities); ``--json`` prints one
     object with ``kp``, ``ki``, ``kd`` (matrices), ``certified_rate``,
-    ``true_local_rate``, ``target_rate`` and ``feasible``. Exit code 1 when the
+    ``true_local_rate``, ``target_rate`` and ``feasible``. Exit code 3 when the
     target cannot be reached within the bounds (the best reachable rate is
     reported), 2 for invalid input.
     """
@@ -52,6 +54,8 @@ def cmd_tune(args):
 
     if args.rate is None or not np.isfinite(args.rate) or args.rate <= 0:
         raise PbcError(f"--rate must be a positive number of 1/s (the target exponential rate); got {args.rate!r}.")
+    if args.out is not None:
+        check_output_dir(args.out, outputs=TUNE_OUTPUTS, force=args.force)
     spec, system, cl = closed_loop_from_args(args)
     free = None
     if args.free:
@@ -59,7 +63,12 @@ def cmd_tune(args):
     torque = None
     if args.torque_limit is not None:
         t = args.torque_limit.strip()
-        torque = parse_vector(t, system.m, "--torque-limit") if "," in t or t.startswith("[") else float(t)
+        if "," in t or t.startswith("["):
+            torque = parse_vector(t, system.m, "--torque-limit")
+            if min(torque) <= 0:
+                raise PbcError(f"--torque-limit: every limit must be > 0 N m; got {args.torque_limit!r}.")
+        else:
+            torque = parse_positive(t, "--torque-limit", unit="N m")
     say = (lambda msg: print(f"[tune] {msg}", flush=True, file=sys.stderr)) if _progress(args) else None
     res = synthesize(
         cl,
@@ -80,6 +89,7 @@ def cmd_tune(args):
     else:
         print(res.summary())
         try:
+            print(joint_table(res.space.at(res.theta)))  # the synthesized gains by joint name
             sens = sensitivities(res.space.at(res.theta))
             print("which gain to turn next (true local rate at the synthesized gains):")
             print(sens.table())
@@ -87,12 +97,22 @@ def cmd_tune(args):
             print(f"(sensitivities unavailable: {exc})")
     if args.out:
         os.makedirs(args.out, exist_ok=True)
-        res.to_json(os.path.join(args.out, "synthesis.json"))
+        atomic_write_text(os.path.join(args.out, "synthesis.json"), res.to_json() + "\n")
         if res.simulation is not None:
             save_plot(res.plot, os.path.join(args.out, "synthesis.png"))
         if not args.json:
             print(f"wrote {args.out}/synthesis.json" + (" and synthesis.png" if res.simulation is not None else ""))
-    return 0 if res.feasible else 1
+    return 0 if res.feasible else EXIT_NOT_REACHED
+
+
+#: The files ``pbctune tune --out`` writes (the only ones it replaces, with --force).
+TUNE_OUTPUTS = ("synthesis.json", "synthesis.png")
+
+
+def _ratemap_outputs(names):
+    """``ratemap_<gains>.png/.csv/.json`` for the canonical gain ``names`` (those `RateMap` uses)."""
+    stem = "ratemap_" + "_".join(names)
+    return tuple(stem + ext for ext in (".png", ".csv", ".json"))
 
 
 def _grid(lo, hi, k, log):
@@ -110,6 +130,8 @@ def cmd_ratemap(args):
     from .._tune._rate_map import rate_map
     from .._util._parse import parse_range
 
+    out = "." if args.out is None else args.out
+    check_output_dir(out)
     _, _, cl = closed_loop_from_args(args)
     space = gain_space(cl)
     gains = [args.gain]
@@ -117,6 +139,8 @@ def cmd_ratemap(args):
         gains.append(args.gain2)
     for g in gains:
         space.index(g)  # unknown names fail here, with the valid ones listed
+    # the files this run would write, under the canonical gain names (e.g. kp -> kp1), before computing
+    check_output_dir(out, outputs=_ratemap_outputs([space.names[space.index(g)] for g in gains]), force=args.force)
     if args.gain2 and not args.range2:
         raise PbcError("--gain2 needs --range2 lo:hi.")
     if args.range2 and not args.gain2:
@@ -142,11 +166,10 @@ def cmd_ratemap(args):
         seed=args.seed,
         progress=say,
     )
-    out = args.out or "."
     os.makedirs(out, exist_ok=True)
     stem = os.path.join(out, "ratemap_" + "_".join(rm.gains))
-    rm.to_csv(stem + ".csv")
-    rm.to_json(stem + ".json")
+    atomic_write_text(stem + ".csv", rm.to_csv())
+    atomic_write_text(stem + ".json", rm.to_json() + "\n")
     save_plot(rm.plot, stem + ".png")
     if args.json:
         d = rm.to_dict()
@@ -215,10 +238,11 @@ def register(subparsers):
         help="pole separation eta of the damping margin (default 0.2 certified, 0.001 local)",
     )
     t.add_argument("--no-simulate", action="store_true", help="skip the simulation check")
-    t.add_argument("--seed", type=int, default=0, help="seed of the certificate's samples")
+    t.add_argument("--seed", type=seed_type(), default=0, help="seed of the certificate's samples (default 0)")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.add_argument("--quiet", action="store_true", help="no progress messages")
     t.add_argument("--out", help="also write synthesis.json and synthesis.png to this folder")
+    add_force_argument(t, "synthesis.json and synthesis.png")
     t.set_defaults(func=cmd_tune)
 
     r = subparsers.add_parser(
@@ -245,8 +269,9 @@ def register(subparsers):
         type=int,
         help="certificates at this many evenly spaced points (per axis; default 5, 3 for a heat map; 0 for none)",
     )
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=seed_type(), default=0, help="seed of the certificates' samples (default 0)")
     r.add_argument("--out", help="folder for ratemap_<gain>.png/.csv/.json (default: the current folder)")
     r.add_argument("--json", action="store_true", help="print the data as one JSON object")
     r.add_argument("--quiet", action="store_true", help="no progress messages")
+    add_force_argument(r, "ratemap_<gains>.png/.csv/.json")
     r.set_defaults(func=cmd_ratemap)
