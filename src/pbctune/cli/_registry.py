@@ -2,48 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Optional
-
 import numpy as np
 
 from .._paper._section5 import PERA_GAIN_SETS, PERA_Q_STAR
-from .._util._parse import parse_gain, parse_vector
+from .._util._parse import parse_gain, parse_positive, parse_vector
+from ._spec import ModelSpec
 
-__all__ = ["ModelSpec", "MODELS", "closed_loop_from_args"]
-
-
-@dataclass
-class ModelSpec:
-    """A built-in model for the command line.
-
-    Attributes
-    ----------
-    name : str
-    build : callable
-        ``build(args) -> MechanicalSystem`` (``args`` the parsed namespace).
-    q_star : list of float
-        Default equilibrium.
-    kp, ki, kd : list of float
-        Default (diagonal) gains.
-    controller : {"pid", "ida"}
-        ``"ida"``: the model's own IDA-PBC design (``design(system, args)``).
-    gravity_compensation : bool
-        Default law (35) instead of (21) (fully actuated robots).
-    description : str
-    """
-
-    name: str
-    build: Callable
-    q_star: list
-    kp: Optional[list] = None
-    ki: Optional[list] = None
-    kd: Optional[list] = None
-    controller: str = "pid"
-    design: Optional[Callable] = None
-    gravity_compensation: bool = False
-    description: str = ""
-    params: Callable = field(default=lambda: {})
+__all__ = ["ModelSpec", "MODELS", "model_spec", "closed_loop_from_args"]
 
 
 def _pera(args):
@@ -79,14 +44,21 @@ def _robot(name):
 def _iwp(args):
     from ..models import inertia_wheel_pendulum
 
-    return inertia_wheel_pendulum(damping=parse_vector(getattr(args, "damping", None), 2, "--damping"))
+    damping = parse_vector(getattr(args, "damping", None), 2, "--damping")
+    # without natural damping the IDA-PBC loop fails C3 (Section 3.4): the CLI's model has some (`IWP_DAMPING`)
+    return inertia_wheel_pendulum(damping=IWP_DAMPING if damping is None else damping)
 
 
-def _iwp_design(system, args):
+#: Natural damping (viscous friction b1, b2 in N m s/rad) of the command line's ``iwp``: its certificate needs
+#: damping on the unactuated pendulum (C3); ``--damping 0,0`` removes it.
+IWP_DAMPING = [0.01, 0.01]
+
+
+def _iwp_closed_loop(system, args):
     from ..models import iwp_ida_pbc
 
     kv = getattr(args, "kv", None)
-    return iwp_ida_pbc(system, kv=None if kv is None else float(kv))
+    return iwp_ida_pbc(system, kv=None if kv is None else parse_positive(kv, "--kv"))
 
 
 def _bb(args):
@@ -95,11 +67,11 @@ def _bb(args):
     return ball_and_beam(damping=parse_vector(getattr(args, "damping", None), 2, "--damping"))
 
 
-def _bb_design(system, args):
+def _bb_closed_loop(system, args):
     from ..models import ball_and_beam_ida_pbc
 
     kv = getattr(args, "kv", None)
-    return ball_and_beam_ida_pbc(system, kv=None if kv is None else float(kv))
+    return ball_and_beam_ida_pbc(system, kv=None if kv is None else parse_positive(kv, "--kv"))
 
 
 MODELS = {
@@ -107,7 +79,9 @@ MODELS = {
         "pera",
         _pera,
         PERA_Q_STAR,
-        **PERA_GAIN_SETS["S1"],
+        kp=PERA_GAIN_SETS["S1"]["kp"],
+        ki=PERA_GAIN_SETS["S1"]["ki"],
+        kd=PERA_GAIN_SETS["S1"]["kd"],
         description="PERA 3-DoF arm of Section 5 (Philips Experimental Robotic Arm, reduced)",
     ),
     "pendulum": ModelSpec("pendulum", _pendulum, [0.5], kp=[1.0], ki=[10.0], kd=[0.0], description="simple pendulum"),
@@ -145,38 +119,69 @@ MODELS = {
         _iwp,
         [0.0, 0.0],
         controller="ida",
-        design=_iwp_design,
-        description="inertia-wheel pendulum with the IDA-PBC of Ortega et al. 2002",
+        design=_iwp_closed_loop,
+        description="inertia-wheel pendulum with the IDA-PBC of Ortega et al. 2002; natural damping "
+        "b = (0.01, 0.01) N m s/rad (C3 needs it; --damping 0,0 for none)",
     ),
     "ball_and_beam": ModelSpec(
         "ball_and_beam",
         _bb,
         [0.0, 0.0],
         controller="ida",
-        design=_bb_design,
+        design=_bb_closed_loop,
         description="ball and beam with the IDA-PBC of Ortega et al. 2002",
     ),
 }
 
 
-def closed_loop_from_args(args, *, kp=None, ki=None, kd=None):
-    """Build ``(spec, system, closed_loop)`` from parsed options (explicit gains override them)."""
-    from .._loop._pid import pid_pbc
+def model_spec(args) -> ModelSpec:
+    """The `ModelSpec` of the parsed options: a built-in name, ``--urdf``, ``robot:NAME`` or a factory."""
+    from ._model_source import resolve_model
 
-    spec = MODELS[args.model]
+    return resolve_model(args, MODELS)
+
+
+def closed_loop_from_args(args, *, kp=None, ki=None, kd=None):
+    """Build ``(spec, system, closed_loop)`` from parsed options (explicit gains override them).
+
+    Models that are not built in (``spec.q_star``/``spec.kp`` None) take q* and
+    the gains from the documented rules `default_pose` and `default_gains` of
+    `pbctune.cli._model_source`, and the law (35) when fully actuated.
+    """
+    from .._loop._pid import pid_pbc
+    from ._model_source import default_gains, default_pose
+
+    spec = model_spec(args)
+    _check_model_options(args, spec)  # options the model would ignore: an error (cli/_options.py, issue 11)
     system = spec.build(args)
     n = system.n
-    q_star = parse_vector(getattr(args, "q_star", None), n, "--q-star") or spec.q_star
+    q_star = parse_vector(getattr(args, "q_star", None), n, "--q-star")
+    if q_star is None:
+        q_star = spec.q_star if spec.q_star is not None else default_pose(system)
     if spec.controller == "ida":
+        assert spec.design is not None  # every "ida" spec names its design
         cl = spec.design(system, args)
         return spec, system, cl
-    KP = kp if kp is not None else parse_gain(getattr(args, "kp", None), n, "--kp")
-    KI = ki if ki is not None else parse_gain(getattr(args, "ki", None), n, "--ki")
-    KD = kd if kd is not None else parse_gain(getattr(args, "kd", None), n, "--kd")
-    KP = np.diag(spec.kp) if KP is None else KP
-    KI = np.diag(spec.ki) if KI is None else KI
-    KD = np.diag(spec.kd) if KD is None else KD
+    m = system.m
+    KP = kp if kp is not None else parse_gain(getattr(args, "kp", None), m, "--kp")
+    KI = ki if ki is not None else parse_gain(getattr(args, "ki", None), m, "--ki")
+    KD = kd if kd is not None else parse_gain(getattr(args, "kd", None), m, "--kd")
     gc = getattr(args, "gravity_compensation", None)
-    gc = spec.gravity_compensation if gc is None else gc
+    if gc is None:
+        gc = spec.gravity_compensation if spec.source == "built-in" else m == n
+    if spec.kp is None:
+        rule = default_gains(system, q_star, gc)
+    else:
+        assert spec.ki is not None and spec.kd is not None  # a spec with kp gives all three gains
+        rule = (spec.kp, spec.ki, spec.kd)
+    KP = np.diag(rule[0]) if KP is None else KP
+    KI = np.diag(rule[1]) if KI is None else KI
+    KD = np.diag(rule[2]) if KD is None else KD
     cl = pid_pbc(system, KP, KI, KD, q_star=q_star, gravity_compensation=gc)
     return spec, system, cl
+
+
+def _check_model_options(args, spec) -> None:
+    from ._applies import check_model_options
+
+    check_model_options(args, spec)
