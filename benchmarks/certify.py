@@ -22,14 +22,11 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
-
-import pbctune as pb  # noqa: E402
+import pbctune as pb
 
 Q_STAR = np.array([-1.8, 1.57, 0.78])
 KP = np.array([5.0, 15.0, 20.0])
@@ -129,11 +126,57 @@ def _best(fn, repeats):
     return min(ts)
 
 
+def profile(cl, X, repeats):
+    """Points per second of each stage of the kernel (same states, each stage jitted and vmapped on its own)."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from pbctune._certify import _pointwise as pw
+    from pbctune._certify._canonical import canonical_form
+    from pbctune._certify._lyapunov import Lyapunov, LyapunovFamily
+    from pbctune._util._linalg import sym_eig_min
+
+    cf = canonical_form(cl)
+    fam = LyapunovFamily(cf, "phi", "AT")
+    eps = jnp.float64(EPS)
+    Xj = jnp.asarray(X)
+
+    def ups(fam, X):
+        def one(x):
+            return Lyapunov(fam.cf, eps, pw._phi(fam)).Upsilon(x, geo=fam.cf.geometry(x[: fam.cf.n]))
+
+        return jax.vmap(one)(X)
+
+    stages = {
+        "whole kernel (36) + rates": eqx.filter_jit(
+            lambda f, X: jax.vmap(lambda x: pw._rates_at_original(f, x, eps))(X)
+        ),
+        "change of coordinates (36)": eqx.filter_jit(lambda f, X: jax.vmap(f.cf.to_canonical)(X)),
+        "geometry (T, A, dT)": eqx.filter_jit(lambda f, X: jax.vmap(lambda x: f.cf.geometry(x[: f.cf.n]))(X)),
+        "Upsilon (incl. geometry)": eqx.filter_jit(ups),
+    }
+    Xc = stages["change of coordinates (36)"](fam, Xj)
+    args = {"whole kernel (36) + rates": Xj, "change of coordinates (36)": Xj}
+    print(f"profile on {len(X)} states (best of {repeats}; each stage compiled alone, so the parts overlap):")
+    for label, fn in stages.items():
+        a = args.get(label, Xc)
+        jax.block_until_ready(fn(fam, a))
+        t = _best(lambda: jax.block_until_ready(fn(fam, a)), repeats)
+        print(f"  {label:28s} {len(X) / t:12.0f} points/s")
+    U = stages["Upsilon (incl. geometry)"](fam, Xc)
+    eig = jax.jit(jax.vmap(sym_eig_min))
+    jax.block_until_ready(eig(U))
+    t = _best(lambda: jax.block_until_ready(eig(U)), repeats)
+    print(f"  {'lambda_min (sym_eig_min)':28s} {len(X) / t:12.0f} points/s")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=1_000_000)
     ap.add_argument("--chunk", type=int, default=16384)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--profile", type=int, default=0, help="also time the kernel's stages on this many states")
     args = ap.parse_args()
     arm = pb.models.pera()
     P = arm.params
@@ -158,7 +201,10 @@ def main():
     lam_np, r_np = baseline(X[:m], P)
     dl = np.max(np.abs(lam_pb - lam_np)) / np.max(np.abs(lam_pb))
     dr = np.max(np.abs(r_pb - r_np) / np.abs(r_pb))
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus; {k} PERA S1 states")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, load average "
+        f"{os.getloadavg()[0]:.2f}; {k} PERA S1 states"
+    )
     print(
         f"pbctune (JAX, jit+vmap, chunk {args.chunk}): {t_pb:8.3f} s  {k / t_pb:12.0f} points/s "
         f"(compile + first chunk {t_compile:.1f} s, not included)"
@@ -169,6 +215,8 @@ def main():
         f"agreement on {m} states: lambda_min max rel. diff {dl:.2e}, rate max rel. diff {dr:.2e} "
         "(finite-difference error of the baseline)"
     )
+    if args.profile:
+        profile(cl, X[: args.profile], max(args.repeats, 3))
 
 
 if __name__ == "__main__":

@@ -19,16 +19,11 @@ import platform
 import sys
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-from pbctune.models._robots import pinocchio_model, robot  # noqa: E402
+from pbctune.models._robots import pinocchio_model, robot  # pbctune enables float64
 
 
 def _best(fn, repeats):

@@ -1,30 +1,44 @@
-"""Throughput of `pbctune.simulate` (batched diffrax) versus a Python loop of scipy ``solve_ivp``.
+"""Throughput and accuracy of `pbctune.simulate` against scipy loops and MuJoCo, on PERA, UR5 and Panda.
 
-Run ``python benchmarks/simulate.py [--n 1000] [--scipy-n 20] [--t-final 10]``.
+Run ``python benchmarks/simulate.py [--problems pera ur5 panda] [--rtols 1e-6 1e-8] [--repeats 3]``
+(``--quick`` for a small smoke run). Needs scipy; MuJoCo and example-robot-data
+for the robots (``pip install "pbctune[robots]" mujoco``).
 
-Problem: the PERA arm (Section 5) under PID-PBC with the gains S1 of Table 1
-(``K_P = diag(5, 15, 20)``, ``K_I = diag(200, 250, 350)``, ``K_D = 0``),
-``q* = (-1.8, 1.57, 0.78)``, over ``--t-final`` seconds with 501 saved times,
-from ``--n`` random initial errors ``q(0) - q*`` uniform in ``[-0.5, 0.5]^3``
-rad, at rest (``p(0) = 0``). The loop is stiff (a mode near -3300 1/s).
+Problems (PID-PBC, every trajectory from rest at a random configuration error):
 
-* pbctune: ``simulate(closed_loop, x0, ...)`` with its defaults (Kvaerno4, a PI
-  step-size controller, ``rtol=1e-6, atol=1e-9``), all trajectories in one
-  call. A warm-up call with the same shapes compiles first; its time is
-  printed separately (it includes tracing and XLA compilation).
-* scipy: ``solve_ivp`` in a Python loop, one trajectory per call, with the same
-  ``rtol``/``atol`` and ``t_eval``, on **the same vector field** (pbctune's
-  PID-PBC plant field, compiled once with ``jax.jit`` for a single state and
-  called from numpy). The RK45 loop is the baseline the ratio is computed
-  against; it runs on the first ``--scipy-n`` initial states (RK45 needs about
-  2 s per trajectory here) and its throughput is trajectories / second of that
-  loop. LSODA and Radau (with the autodiff Jacobian, also jitted), the scipy
-  methods meant for stiff problems, are timed the same way for reference.
+* ``pera``: the PERA arm of Section 5 with the gains S1 of Table 1
+  (``K_P = diag(5, 15, 20)``, ``K_I = diag(200, 250, 350)``), ``q* = (-1.8,
+  1.57, 0.78)``, errors uniform in ``[-0.5, 0.5]^3`` rad, 10 s, ``--n-pera``
+  trajectories (default 1000). Stiff: a mode near -3300 1/s.
+* ``ur5``, ``panda``: the arms of example-robot-data (Panda's fingers locked),
+  gravity-compensated PID-PBC (35) with ``K_P = 20 I, K_I = 400 I``, errors
+  uniform in ``[-0.3, 0.3]`` rad, 3 s, ``--n-robot`` trajectories (default 64).
 
-Agreement: the maximum state difference between pbctune and each scipy run on
-the common trajectories, and against a tight Radau reference
-(``rtol=1e-11, atol=1e-13``) on a few of them, is printed too. Timings are
-wall-clock on this machine and depend on its load (printed).
+Peers, all measured in this run on the same initial states, for each ``rtol``
+(``atol = rtol / 100``):
+
+* pbctune: one ``simulate`` call for all trajectories (``--solver``, default
+  the package default), best of ``--repeats`` warm calls; the first call
+  (trace + compile) is printed separately.
+* scipy ``solve_ivp`` LSODA and Radau in a Python loop, one trajectory per
+  call, on the same vector field (pbctune's plant field jitted for one state)
+  with its autodiff Jacobian (jitted), on ``--scipy-n`` trajectories.
+* MuJoCo (robots): the same URDF (visual and collision geometry dropped,
+  Panda's fingers fixed at 0), the same law written with MuJoCo's own
+  elements: ``K_P`` as joint damping, ``K_I`` as joint stiffness with the
+  spring reference at ``q*``, gravity compensation by ``gravcomp = 1`` on
+  every body; joint limits off. Fixed-step RK4 and ``implicitfast``; for each,
+  the largest step in ``--mujoco-dts`` whose error reaches pbctune's at that
+  ``rtol`` is timed (``mj_step`` in a Python loop, ``nstep`` between saved
+  times) on ``--mujoco-n`` trajectories. If no step reaches it, the smallest
+  step is timed and its error printed.
+
+Error: max over saved times and state entries of ``|x - x_ref|`` in ``(q, p)``
+(MuJoCo's ``qvel`` mapped to ``p = M(q) qdot`` with pbctune's ``M``), against
+scipy Radau at ``rtol = 1e-11, atol = 1e-13`` on the first ``--ref-n``
+trajectories. Ratios are trajectories per second of pbctune over each peer.
+Timings are wall clock and depend on the machine's load (printed before and
+after each problem).
 """
 
 from __future__ import annotations
@@ -32,123 +46,233 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
+import re
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from scipy.integrate import solve_ivp
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
-
-import jax  # noqa: E402
-from scipy.integrate import solve_ivp  # noqa: E402
-
-import pbctune  # noqa: E402  (enables float64)
-from pbctune._simulate._field import closed_loop_field  # noqa: E402
+import pbctune
+from pbctune._simulate._field import closed_loop_field
 
 S1 = {"kp": [5.0, 15.0, 20.0], "ki": [200.0, 250.0, 350.0]}
-Q_STAR = [-1.8, 1.57, 0.78]
+Q_PERA = [-1.8, 1.57, 0.78]
+Q_ROBOT = {"ur5": [0.0, -1.2, 1.5, -1.9, -1.57, 0.0], "panda": [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]}
 
 
-def _scipy_loop(rhs, x0, ts, method, rtol, atol, jac=None):
-    out, nfev = [], 0
+def _load():
+    return f"load average {os.getloadavg()[0]:.2f}"
+
+
+def _problem(name, k, seed):
+    """``(closed_loop, x0 (k, 2n), t_final, description)``."""
+    rng = np.random.default_rng(seed)
+    if name == "pera":
+        cl = pbctune.pid_pbc(pbctune.models.pera(), S1["kp"], S1["ki"], q_star=Q_PERA)
+        q0 = np.asarray(Q_PERA) + rng.uniform(-0.5, 0.5, size=(k, 3))
+        return cl, np.hstack([q0, np.zeros_like(q0)]), 10.0, "PERA S1, 10 s"
+    system = pbctune.models.robot(name)
+    qs = np.asarray(Q_ROBOT[name])
+    cl = pbctune.pid_pbc(system, 20.0, 400.0, q_star=qs, gravity_compensation=True)
+    q0 = qs + rng.uniform(-0.3, 0.3, size=(k, system.n))
+    return cl, np.hstack([q0, np.zeros_like(q0)]), 3.0, f"{name} gravity-compensated PID-PBC K_P=20 I, K_I=400 I, 3 s"
+
+
+def _scipy_loop(rhs, x0, ts, method, rtol, atol, jac):
+    out = []
     t0 = time.perf_counter()
     for xi in x0:
-        kw = {"jac": jac} if jac is not None else {}
-        sol = solve_ivp(rhs, (ts[0], ts[-1]), xi, method=method, t_eval=ts, rtol=rtol, atol=atol, **kw)
+        sol = solve_ivp(rhs, (ts[0], ts[-1]), xi, method=method, t_eval=ts, rtol=rtol, atol=atol, jac=jac)
         if not sol.success:
             raise RuntimeError(f"scipy {method} failed: {sol.message}")
         out.append(sol.y.T)
-        nfev += sol.nfev
-    return time.perf_counter() - t0, np.stack(out), nfev / len(x0)
+    return time.perf_counter() - t0, np.stack(out)
+
+
+def _best(fn, repeats):
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+# --------------------------------------------------------------------------- MuJoCo
+def _set(elem, attr, value):
+    """Set a scalar joint parameter (MuJoCo 3: a float; MuJoCo >= 4: a coefficient vector, the first entry linear)."""
+    cur = np.atleast_1d(np.asarray(getattr(elem, attr), dtype=float))
+    if cur.size == 1:
+        setattr(elem, attr, float(value))
+    else:
+        setattr(elem, attr, np.r_[float(value), np.zeros(cur.size - 1)])
+
+
+def _mujoco_model(name, cl):
+    import mujoco
+
+    from pbctune.models._robots import _ROBOTS, robot_urdf_path
+
+    text = open(robot_urdf_path(name)).read()
+    text = re.sub(r"<visual>.*?</visual>|<collision>.*?</collision>", "", text, flags=re.S)
+    for joint, value in _ROBOTS[name].locked:
+        if value != 0.0:
+            raise NotImplementedError("only joints locked at 0 are fixed in the MuJoCo model")
+        text = re.sub(rf'(<joint[^>]*name="{joint}"[^>]*type=")\w+(")', r"\1fixed\2", text)
+        text = re.sub(rf'(<joint[^>]*type=")\w+("[^>]*name="{joint}")', r"\1fixed\2", text)
+    spec = mujoco.MjSpec.from_string(text)
+    ctrl = cl.controller
+    kp, ki = np.diag(np.asarray(ctrl.KP)), np.diag(np.asarray(ctrl.KI))
+    ref = -np.asarray(ctrl.kappa)  # law (35): u = grad U - K_P qdot - K_I (q + kappa)
+    names = cl.system.params["joint_names"]
+    for j in spec.joints:
+        i = names.index(j.name)
+        _set(j, "damping", kp[i])
+        _set(j, "stiffness", ki[i])
+        j.springref = ref[i]
+        j.armature = 0.0
+        j.frictionloss = 0.0
+        j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    for b in spec.bodies:
+        b.gravcomp = 1.0
+    model = spec.compile()
+    assert [model.joint(i).name for i in range(model.njnt)] == names
+    return model
+
+
+def _mujoco_run(model, x0, ts, dt, integrator, n):
+    import mujoco
+
+    model.opt.timestep = dt
+    model.opt.integrator = integrator
+    data = mujoco.MjData(model)
+    save = int(round((ts[1] - ts[0]) / dt))
+    assert abs(save * dt - (ts[1] - ts[0])) < 1e-12
+    out = np.empty((len(x0), len(ts), 2 * n))
+    t0 = time.perf_counter()
+    for k, xi in enumerate(x0):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = xi[:n]
+        data.qvel[:] = 0.0
+        out[k, 0, :n], out[k, 0, n:] = data.qpos, data.qvel
+        for i in range(1, len(ts)):
+            mujoco.mj_step(model, data, nstep=save)
+            out[k, i, :n], out[k, i, n:] = data.qpos, data.qvel
+    return time.perf_counter() - t0, out
+
+
+def _to_momentum(cl, X):
+    n = cl.n
+    Ms = np.asarray(jax.jit(jax.vmap(cl.system.M))(jnp.asarray(X[..., :n].reshape(-1, n))))
+    p = np.einsum("kab,kb->ka", Ms, X[..., n:].reshape(-1, n)).reshape(X[..., n:].shape)
+    return np.concatenate([X[..., :n], p], axis=-1)
+
+
+def run_problem(name, args):
+    k = args.n_pera if name == "pera" else args.n_robot
+    cl, x0, t_final, desc = _problem(name, k, args.seed)
+    n = cl.n
+    ts = np.linspace(0.0, t_final, args.n_points)
+    print(f"\n=== {desc}: {k} trajectories, {args.n_points} saved times ({_load()})")
+    fn = closed_loop_field(cl)
+    f_jit = jax.jit(lambda x: fn(x))
+    J_jit = jax.jit(jax.jacfwd(lambda x: fn(x)))
+    rhs = lambda t, y: np.asarray(f_jit(y))  # noqa: E731  (numpy in and out)
+    jac = lambda t, y: np.asarray(J_jit(y))  # noqa: E731
+    rhs(0.0, x0[0])
+    jac(0.0, x0[0])
+    nref = min(args.ref_n, k)
+    t_ref, x_ref = _scipy_loop(rhs, x0[:nref], ts, "Radau", 1e-11, 1e-13, jac)
+    print(f"reference: scipy Radau rtol=1e-11 atol=1e-13 on {nref} trajectories ({t_ref:.1f} s)")
+    mj_model = None
+    if name != "pera" and not args.no_mujoco:
+        try:
+            mj_model = _mujoco_model(name, cl)
+        except ImportError as exc:
+            print(f"MuJoCo skipped: {exc}")
+    rows = []
+    for rtol in args.rtols:
+        atol = rtol / 100.0
+        opts = dict(t_eval=ts, rtol=rtol, atol=atol)
+        if args.solver:
+            opts["solver"] = args.solver
+        t0 = time.perf_counter()
+        pbctune.simulate(cl, x0, **opts)
+        t_first = time.perf_counter() - t0
+        t_pb, res = _best(lambda: pbctune.simulate(cl, x0, **opts), args.repeats)
+        err_pb = np.abs(res.x[:nref] - x_ref).max()
+        r_pb = k / t_pb
+        st = res.stats
+        print(
+            f"rtol={rtol:g} atol={atol:g}\n  pbctune {st['solver']} ({st['field_impl']}): warm {t_pb:.2f} s, "
+            f"{r_pb:.2f} traj/s (first call {t_first:.1f} s; steps mean {st['steps_mean']:.0f}); error {err_pb:.2e}"
+        )
+        ns = min(args.scipy_n, k)
+        for method in ("LSODA", "Radau"):
+            t_m, y_m = _scipy_loop(rhs, x0[:ns], ts, method, rtol, atol, jac)
+            err = np.abs(y_m[: min(nref, ns)] - x_ref[: min(nref, ns)]).max()
+            r_m = ns / t_m
+            rows.append((name, rtol, method, r_pb / r_m, err_pb, err))
+            print(
+                f"  scipy {method:5s} loop ({ns}): {r_m:8.3f} traj/s, error {err:.2e}  ->  pbctune {r_pb / r_m:6.1f}x"
+            )
+        if mj_model is not None:
+            import mujoco
+
+            for integ_name in ("RK4", "IMPLICITFAST"):
+                integ = getattr(mujoco.mjtIntegrator, f"mjINT_{integ_name}")
+                chosen = None
+                for dt in args.mujoco_dts:
+                    _, y = _mujoco_run(mj_model, x0[:nref], ts, dt, integ, n)
+                    err = np.abs(_to_momentum(cl, y) - x_ref).max() if np.all(np.isfinite(y)) else np.inf
+                    chosen = (dt, err)
+                    if err <= err_pb:
+                        break
+                dt, err = chosen
+                nm = min(args.mujoco_n, k)
+                t_m, _ = _mujoco_run(mj_model, x0[:nm], ts, dt, integ, n)
+                r_m = nm / t_m
+                rows.append((name, rtol, f"MuJoCo {integ_name} dt={dt:g}", r_pb / r_m, err_pb, err))
+                reached = "reaches" if err <= err_pb else "does NOT reach"
+                print(
+                    f"  MuJoCo {integ_name} dt={dt:g} ({nm}): {r_m:8.3f} traj/s, error {err:.2e} ({reached} "
+                    f"pbctune's)  ->  pbctune {r_pb / r_m:6.2f}x"
+                )
+    print(f"({_load()})")
+    return rows
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=1000, help="trajectories for pbctune (default 1000)")
-    ap.add_argument("--scipy-n", type=int, default=20, help="trajectories for each scipy loop (default 20)")
-    ap.add_argument("--t-final", type=float, default=10.0)
-    ap.add_argument("--n-points", type=int, default=501)
-    ap.add_argument("--solver", default="kvaerno4")
-    ap.add_argument("--rtol", type=float, default=1e-6)
-    ap.add_argument("--atol", type=float, default=1e-9)
+    ap.add_argument("--problems", nargs="+", default=["pera", "ur5", "panda"])
+    ap.add_argument("--rtols", nargs="+", type=float, default=[1e-6, 1e-8])
+    ap.add_argument("--n-pera", type=int, default=1000)
+    ap.add_argument("--n-robot", type=int, default=64)
+    ap.add_argument("--scipy-n", type=int, default=8, help="trajectories in each scipy loop")
+    ap.add_argument("--mujoco-n", type=int, default=16, help="trajectories in each MuJoCo loop")
+    ap.add_argument("--ref-n", type=int, default=4, help="trajectories with a tight Radau reference")
+    ap.add_argument("--mujoco-dts", nargs="+", type=float, default=[1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5])
+    ap.add_argument("--n-points", type=int, default=301)
+    ap.add_argument("--solver", default=None, help="pbctune solver (default: simulate's default)")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-stiff-scipy", action="store_true", help="skip the LSODA and Radau reference loops")
+    ap.add_argument("--no-mujoco", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="small sizes (a smoke run, not a benchmark)")
     args = ap.parse_args(argv)
-
-    system = pbctune.models.pera()
-    cl = pbctune.pid_pbc(system, S1["kp"], S1["ki"], q_star=Q_STAR)
-    rng = np.random.default_rng(args.seed)
-    x0 = np.hstack([np.asarray(Q_STAR) + rng.uniform(-0.5, 0.5, size=(args.n, 3)), np.zeros((args.n, 3))])
-    ts = np.linspace(0.0, args.t_final, args.n_points)
-    opts = dict(t_eval=ts, solver=args.solver, rtol=args.rtol, atol=args.atol)
-
+    if args.quick:
+        args.n_pera, args.n_robot, args.scipy_n, args.mujoco_n, args.ref_n, args.repeats = 32, 16, 2, 2, 2, 1
     print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-        f"load average {os.getloadavg()[0]:.2f}; jax {jax.__version__} on {jax.devices()[0].platform}"
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {_load()}; "
+        f"jax {jax.__version__} on {jax.devices()[0].platform}, pbctune {pbctune.__version__}"
     )
-    print(
-        f"problem: PERA S1, q* = {Q_STAR}, {args.n} random initial errors in [-0.5, 0.5]^3 rad at rest, "
-        f"{args.t_final:g} s, {args.n_points} saved times, rtol={args.rtol:g}, atol={args.atol:g}"
-    )
-
-    # ---------------------------------------------------------------- pbctune
-    t0 = time.perf_counter()
-    simulate_warm = pbctune.simulate(cl, x0, **opts)
-    t_first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = pbctune.simulate(cl, x0, **opts)
-    t_dx = time.perf_counter() - t0
-    rate_dx = args.n / t_dx
-    st = res.stats
-    assert np.array_equal(res.x, simulate_warm.x)
-    print(
-        f"\npbctune.simulate ({st['solver']}, PI controller pcoeff={st['pcoeff']:g} icoeff={st['icoeff']:g}; "
-        f"field: {st['field_impl']})"
-    )
-    print(f"  first call (trace + compile + run): {t_first:8.2f} s")
-    print(
-        f"  warm call:                          {t_dx:8.2f} s  -> {rate_dx:9.1f} trajectories/s "
-        f"(steps per trajectory: mean {st['steps_mean']:.0f}, max {st['steps_max']}, "
-        f"rejected mean {st['rejected_mean']:.0f})"
-    )
-
-    # ---------------------------------------------------------------- scipy
-    fn = closed_loop_field(cl)
-    f_jit = jax.jit(lambda x: fn(x))
-    J_jit = jax.jit(jax.jacfwd(lambda x: fn(x)))
-    # numpy in, numpy out: wrapping y in jnp.asarray first would cost ~0.2 ms per call and slow scipy ~8x
-    rhs = lambda t, y: np.asarray(f_jit(y))  # noqa: E731
-    jac = lambda t, y: np.asarray(J_jit(y))  # noqa: E731
-    rhs(0.0, x0[0])
-    jac(0.0, x0[0])  # compile before timing
-    ns = min(args.scipy_n, args.n)
-    xs = x0[:ns]
-    print(f"\nscipy.integrate.solve_ivp, Python loop over {ns} trajectories, same field (jax.jit, one state per call)")
-    t_rk, y_rk, nf_rk = _scipy_loop(rhs, xs, ts, "RK45", args.rtol, args.atol)
-    rate_rk = ns / t_rk
-    print(
-        f"  RK45:   {t_rk:8.2f} s  -> {rate_rk:9.3f} trajectories/s  ({nf_rk:.0f} field calls per trajectory); "
-        f"max |x_pbctune - x_scipy| = {np.abs(res.x[:ns] - y_rk).max():.2e}"
-    )
-    rates = {}
-    if not args.no_stiff_scipy:
-        for method, jj in (("LSODA", jac), ("Radau", jac)):
-            t_m, y_m, nf_m = _scipy_loop(rhs, xs, ts, method, args.rtol, args.atol, jac=jj)
-            rates[method] = ns / t_m
-            print(
-                f"  {method + ':':7s} {t_m:8.2f} s  -> {rates[method]:9.3f} trajectories/s  ({nf_m:.0f} field calls per "
-                f"trajectory, autodiff Jacobian); max |x_pbctune - x_scipy| = {np.abs(res.x[:ns] - y_m).max():.2e}"
-            )
-    nref = min(5, ns)
-    _, y_ref, _ = _scipy_loop(rhs, xs[:nref], ts, "Radau", 1e-11, 1e-13, jac=jac)
-    print(
-        f"  accuracy vs Radau rtol=1e-11 on {nref} trajectories: pbctune {np.abs(res.x[:nref] - y_ref).max():.2e}, "
-        f"RK45 {np.abs(y_rk[:nref] - y_ref).max():.2e}"
-    )
-
-    print(f"\nratio pbctune / scipy RK45 loop: {rate_dx / rate_rk:8.1f}x   (target >= 40x)")
-    for method, r in rates.items():
-        print(f"ratio pbctune / scipy {method} loop: {rate_dx / r:7.1f}x")
+    rows = []
+    for name in args.problems:
+        rows += run_problem(name, args)
+    print("\nsummary: trajectories/s of pbctune over each peer (error: pbctune, peer)")
+    for name, rtol, peer, ratio, e_pb, e_peer in rows:
+        print(f"  {name:6s} rtol={rtol:<6g} {peer:28s} {ratio:8.2f}x   ({e_pb:.1e}, {e_peer:.1e})")
 
 
 if __name__ == "__main__":

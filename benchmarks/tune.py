@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import time
 
 
@@ -35,7 +34,6 @@ def main():
         avail = sorted(os.sched_getaffinity(0))
         os.sched_setaffinity(0, set(avail[: args.cores]))
 
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
     import numpy as np
     from scipy.optimize import minimize
 

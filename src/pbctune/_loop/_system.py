@@ -65,6 +65,11 @@ class MechanicalSystem(eqx.Module):
         ``(k, n)`` configurations at which ``M`` is checked to be symmetric
         positive definite and ``M``, ``U`` finite. Default: the origin and eight
         random configurations in ``[-pi, pi]^n``.
+    kinetic_terms : callable, optional
+        Fast ``(q, qdot) -> (b, Mdot qdot)`` with ``b_i = qdot^T (dM/dq_i) qdot / 2``
+        (so ``grad_q H = grad U - b`` at ``qdot = M^-1 p``), e.g. by recursive
+        Newton-Euler (`from_urdf` provides one). It must equal what autodiff of
+        ``M`` gives; default: a forward-mode Jacobian of ``M``.
 
     Raises
     ------
@@ -81,6 +86,7 @@ class MechanicalSystem(eqx.Module):
     M_fn: Callable = eqx.field(static=True)
     U_fn: Callable = eqx.field(static=True)
     D_fn: Optional[Callable] = eqx.field(static=True)
+    KT_fn: Optional[Callable] = eqx.field(static=True)
     G: jax.Array
     G_perp: jax.Array
     G_pinv: jax.Array
@@ -90,7 +96,9 @@ class MechanicalSystem(eqx.Module):
     params: dict = eqx.field(static=True)
     assumptions: tuple = eqx.field(static=True)
 
-    def __init__(self, M, U, n, D=None, G=None, *, name="system", params=None, assumptions=(), q_check=None):
+    def __init__(
+        self, M, U, n, D=None, G=None, *, name="system", params=None, assumptions=(), q_check=None, kinetic_terms=None
+    ):
         if not callable(M) or not callable(U):
             raise ModelError("M and U must be callables of q (JAX-traceable functions), e.g. M=lambda q: ...")
         n = int(n)
@@ -112,6 +120,9 @@ class MechanicalSystem(eqx.Module):
         self.M_fn = M
         self.U_fn = U
         self.D_fn = D
+        if kinetic_terms is not None and not callable(kinetic_terms):
+            raise ModelError("kinetic_terms must be a callable (q, qdot) -> (b, Mdot qdot), or None.")
+        self.KT_fn = kinetic_terms
         self.G = jnp.asarray(G)
         self.G_perp = jnp.asarray(_left_annihilator(G))
         self.G_pinv = jnp.asarray(np.linalg.pinv(G))
@@ -195,6 +206,17 @@ class MechanicalSystem(eqx.Module):
         if self.D_fn is None:
             return jnp.zeros((self.n, self.n), dtype=jnp.result_type(q, p, float))
         return self.D_fn(q, p)
+
+    def kinetic_terms(self, q, qd):
+        """``(b, Mdot qd)`` with ``b_i = qd^T (dM/dq_i) qd / 2`` and ``Mdot = sum_i (dM/dq_i) qd_i``.
+
+        By the system's fast rule if it has one (recursive Newton-Euler for URDF
+        models), else by one forward-mode Jacobian of ``M``.
+        """
+        if self.KT_fn is not None:
+            return self.KT_fn(q, qd)
+        dM = jax.jacfwd(self.M)(q)  # dM[a, b, i] = d M_ab / d q_i
+        return 0.5 * jnp.einsum("a,abi,b->i", qd, dM, qd), jnp.einsum("abi,i,b->a", dM, qd, qd)
 
     def H(self, q, p):
         """Hamiltonian ``H = p^T M^-1 p / 2 + U`` of (14)."""

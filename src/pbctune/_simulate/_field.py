@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -19,13 +18,15 @@ __all__ = ["PIDPlantField", "closed_loop_field"]
 class PIDPlantField(eqx.Module):
     r"""Fast evaluation of the plant (14) under the PID-PBC law (21) or (35).
 
-    With ``v = M^{-1} p`` (so ``qdot = v``) and ``dM = dM/dq`` from one
-    forward-mode Jacobian of ``M``:
+    With ``v = M^{-1} p`` (so ``qdot = v``) and the velocity terms
+    ``b_i = v^T (dM/dq_i) v / 2`` and ``Mdot v`` from
+    `MechanicalSystem.kinetic_terms` (recursive Newton-Euler for URDF models,
+    O(n^2) per state; else one forward-mode Jacobian of ``M``):
 
     .. math::
-        \nabla_q H = \nabla U - \tfrac12 \big(v^\top \tfrac{\partial M}{\partial q_i} v\big)_i,\quad
+        \nabla_q H = \nabla U - b,\quad
         \dot p_0 = -\nabla_q H - D v,\quad
-        \dot y_0 = G^\top M^{-1}\big(\dot p_0 - \dot M v\big),\ \dot M = \textstyle\sum_i \tfrac{\partial M}{\partial q_i} v_i,
+        \dot y_0 = G^\top M^{-1}\big(\dot p_0 - \dot M v\big),
 
     and the algebraic loop ``u = u_0 - K_D (\dot y_0 + G^\top M^{-1} G u)`` of (21) is
     solved exactly: with ``N = G^\top M^{-1} G``, ``(I + K_D N)^{-1} = N^{-1} (N^{-1} + K_D)^{-1}``
@@ -53,16 +54,15 @@ class PIDPlantField(eqx.Module):
         G = sysm.G
         q, p = x[:n], x[n:]
         M = sysm.M(q)
-        dM = jax.jacfwd(sysm.M)(q)  # dM[a, b, i] = d M_ab / d q_i
         Minv = spd_inverse(M)
         v = Minv @ p
+        b, Mdot_v = sysm.kinetic_terms(q, v)
         gU = sysm.grad_U(q)
-        pdot0 = -(gU - 0.5 * jnp.einsum("a,abi,b->i", v, dM, v))
+        pdot0 = b - gU
         if sysm.D_fn is not None:
             pdot0 = pdot0 - sysm.D(q, p) @ v
         u = ctrl.law(q, G.T @ v, gU)
         if not self.kd_zero:
-            Mdot_v = jnp.einsum("abi,i,b->a", dM, v, v)
             ydot0 = G.T @ (Minv @ (pdot0 - Mdot_v))
             u = ctrl.close_derivative_loop(u, ydot0, G.T @ Minv @ G)
         return jnp.concatenate([v, pdot0 + G @ u]), u
@@ -115,5 +115,6 @@ def closed_loop_field(closed_loop, field="plant", *, fast=True):
 def describe_field(fn) -> str:
     """Short name of the implementation behind a field from `closed_loop_field`."""
     if isinstance(fn, PIDPlantField):
-        return "PID-PBC plant fast path (jacfwd of M)" + (", K_D = 0" if fn.kd_zero else "")
+        how = "recursive Newton-Euler" if fn.controller.system.KT_fn is not None else "jacfwd of M"
+        return f"PID-PBC plant fast path ({how})" + (", K_D = 0" if fn.kd_zero else "")
     return f"ClosedLoop.{'plant_field' if fn.which == 'plant' else 'field'} (autodiff)"

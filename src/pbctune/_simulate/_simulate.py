@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import sys
+import dataclasses
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import diffrax
 import equinox as eqx
@@ -47,7 +47,7 @@ class SimulationResult:
     Hd: np.ndarray
     x_star: np.ndarray
     field: str
-    stats: dict = field(default_factory=dict)
+    stats: dict = dataclasses.field(default_factory=dict)  # the `field` attribute shadows the name here
 
     @property
     def n(self):
@@ -156,6 +156,7 @@ def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dt
             throw=False,
         )
         ys = sol.ys
+        assert ys is not None  # SaveAt(ts=...) always saves
         # states past a failure are inf: evaluate u and H_d on finite states only
         ok = jnp.all(jnp.isfinite(ys), axis=-1, keepdims=True)
         ysafe = jnp.where(ok, ys, y0)
@@ -284,13 +285,17 @@ def simulate(
     B = max(pow2_bucket(k, max(1, int(chunk))), min(_MIN_BATCH, int(chunk)))
     Tb = max(8, pow2_bucket(T))
     ts_pad = np.concatenate([ts, np.full(Tb - T, ts[-1])])
-    if progress is True:
-        progress = lambda done, total: print(f"simulate: {done}/{total} trajectories", file=sys.stderr)  # noqa: E731
+    if progress is True:  # a bar on a terminal, plain lines otherwise (pbctune._util._progress)
+        from .._util._progress import Progress
+
+        progress = Progress(True, "simulate").counter("trajectories")
     rtol_j, atol_j = jnp.asarray(float(rtol)), jnp.asarray(float(atol))
     dtmax_j = None if dtmax is None else jnp.asarray(float(dtmax))
     dt0_j = None if dt0 is None else jnp.asarray(float(dt0))
     t0 = time.perf_counter()
     xs_, us_, hs_, ns_, nr_, rs_ = [], [], [], [], [], []
+    if callable(progress):
+        progress(0, k)  # starts the clock (the first batch includes the compilation)
     for start, xb, keep in chunks(x0, B):
         ys, u, Hd, ns, nr, res = _solve_batch(
             closed_loop,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -98,7 +99,7 @@ def pera(I1=None, I2=None, I3=None, m2=None, dc2=None, g=None, *, damping=None) 
     -------
     MechanicalSystem
     """
-    P = dict(PERA_DEFAULTS)
+    P: dict[str, Any] = dict(PERA_DEFAULTS)
     for k, v in dict(I1=I1, I2=I2, I3=I3, m2=m2, dc2=dc2, g=g).items():
         if v is not None:
             P[k] = float(v)

@@ -38,9 +38,10 @@ import numpy as np
 
 from .._errors import ModelError
 from .._loop._system import MechanicalSystem
+from ._rnea import make_rnea
 from ._urdf_parse import _build_tree, _read_xml, _skew, _Tree
 
-__all__ = ["from_urdf"]
+__all__ = ["from_urdf", "urdf_dynamics"]
 
 
 def _mm(A, B):
@@ -148,7 +149,8 @@ def _make_functions(tree: _Tree, gravity: np.ndarray):
         grad = -(lever * g).sum(-1)
         return -(g * h.sum(0)).sum(), (grad * dq).sum()
 
-    return M, U, fk
+    _, rnea, kinetic_terms = make_rnea(fk, tree, g, anc, is_rev, _mv)
+    return M, U, fk, rnea, kinetic_terms
 
 
 _FUNCTION_CACHE: "OrderedDict[str, tuple]" = OrderedDict()
@@ -167,7 +169,7 @@ def _tree_key(tree: _Tree, gravity: np.ndarray) -> str:
 
 
 def _jitted_functions(tree: _Tree, gravity: np.ndarray):
-    """Jitted ``(M, U)``, shared between systems with identical dynamics.
+    """Jitted ``(M, U, rnea, kinetic_terms)``, shared between systems with identical dynamics.
 
     Building the same robot twice then reuses XLA's compilation cache (the
     jitted function objects are the same), which makes repeated `from_urdf`
@@ -177,20 +179,25 @@ def _jitted_functions(tree: _Tree, gravity: np.ndarray):
     if key in _FUNCTION_CACHE:
         _FUNCTION_CACHE.move_to_end(key)
         return _FUNCTION_CACHE[key]
-    M, U, _ = _make_functions(tree, gravity)
-    fns = (jax.jit(M), jax.jit(U))
+    M, U, _, rnea, kt = _make_functions(tree, gravity)
+    fns = (jax.jit(M), jax.jit(U), jax.jit(rnea, static_argnames="with_gravity"), jax.jit(kt))
     _FUNCTION_CACHE[key] = fns
     while len(_FUNCTION_CACHE) > _FUNCTION_CACHE_SIZE:
         _FUNCTION_CACHE.popitem(last=False)
     return fns
 
 
-def from_urdf(path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81), name=None) -> MechanicalSystem:
+def from_urdf(
+    path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81), name=None, damping=False
+) -> MechanicalSystem:
     """Build a fixed-base `MechanicalSystem` from a URDF robot description.
 
     The mass matrix is computed by the composite rigid body algorithm and the
     potential is the gravitational energy of the link masses, both written in
-    ``jax.numpy`` (jit-, vmap- and grad-able).
+    ``jax.numpy`` (jit-, vmap- and grad-able). The velocity terms of the
+    plant (``qdot^T (dM/dq) qdot / 2`` and ``Mdot qdot``) come from recursive
+    Newton-Euler (`MechanicalSystem.kinetic_terms`), O(n^2) per state without
+    a derivative of ``M``.
 
     Parameters
     ----------
@@ -205,6 +212,13 @@ def from_urdf(path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81), 
         Gravitational acceleration in the world (root link) frame, m/s^2.
     name : str, optional
         System name; default the URDF ``<robot name>``.
+    damping : bool
+        ``True``: the joints' viscous damping ``<dynamics damping>`` becomes the
+        plant's natural damping ``D = diag(damping)`` (N m s/rad or N s/m, in
+        joint space, constant). ``False`` (default): ``D = 0``. Coulomb friction
+        (``<dynamics friction>``) is never modelled (it is not a smooth
+        damping); it is reported in ``params["joint_friction"]`` and in the
+        assumptions.
 
     Returns
     -------
@@ -215,7 +229,8 @@ def from_urdf(path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81), 
         ``joint_types``, ``q_lower``/``q_upper`` (lists; +-inf where the URDF
         gives no limit, always for continuous joints), ``effort_limits``,
         ``velocity_limits``, ``joint_damping`` (the URDF ``<dynamics
-        damping>``, informational: it is not put into ``D``), ``link_masses``,
+        damping>``; put into ``D`` only with ``damping=True``), ``joint_friction``,
+        ``damping_in_model``, ``link_masses``,
         ``body_masses`` (lumped per movable joint), ``gravity``,
         ``locked_joints`` and ``urdf``. ``U`` includes only bodies moved by a
         joint (the base's constant energy is dropped); its gradient (the
@@ -237,11 +252,11 @@ def from_urdf(path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81), 
     >>> sys.n  # doctest: +SKIP
     7
     """
-    return _system_from_urdf(path_or_string, locked_joints, gravity, name)
+    return _system_from_urdf(path_or_string, locked_joints, gravity, name, damping=damping)
 
 
-def _system_from_urdf(path_or_string, locked_joints, gravity, name, extra_params=None) -> MechanicalSystem:
-    """`from_urdf`, with ``extra_params`` added to the system's ``params``."""
+def _parse(path_or_string, locked_joints, gravity):
+    """``(tree, gravity, locked, source)`` of a URDF, with the arguments checked."""
     try:
         locked = {str(k): float(v) for k, v in dict(locked_joints or {}).items()}
     except (TypeError, ValueError):
@@ -254,14 +269,24 @@ def _system_from_urdf(path_or_string, locked_joints, gravity, name, extra_params
             f"gravity must be a finite 3-vector in the root link frame, e.g. (0, 0, -9.81); got {gravity!r}."
         )
     root_el, source = _read_xml(path_or_string)
-    tree = _build_tree(root_el, locked)
-    M, U = _jitted_functions(tree, g)
+    return _build_tree(root_el, locked), g, locked, source
+
+
+def _system_from_urdf(
+    path_or_string, locked_joints, gravity, name, extra_params=None, *, damping=False
+) -> MechanicalSystem:
+    """`from_urdf`, with ``extra_params`` added to the system's ``params``."""
+    if not isinstance(damping, (bool, np.bool_)):
+        raise ModelError(f"damping must be True (D = diag of the URDF joint damping) or False; got {damping!r}.")
+    tree, g, locked, source = _parse(path_or_string, locked_joints, gravity)
+    M, U, _, kinetic_terms = _jitted_functions(tree, g)
     n = len(tree.joint_names)
     lower, upper = np.array(tree.lower, dtype=float), np.array(tree.upper, dtype=float)
     lo = np.where(np.isfinite(lower), lower, np.where(np.isfinite(upper), upper - 2 * np.pi, -np.pi))
     hi = np.where(np.isfinite(upper), upper, lo + 2 * np.pi)
     rng = np.random.default_rng(0)
     q_check = np.vstack([0.5 * (lo + hi), lo + (hi - lo) * rng.uniform(size=(8, n))])
+    assert tree.friction is not None  # _build_tree always fills it
     params = dict(
         joint_names=list(tree.joint_names),
         joint_types=list(tree.joint_types),
@@ -270,6 +295,8 @@ def _system_from_urdf(path_or_string, locked_joints, gravity, name, extra_params
         effort_limits=[float(v) for v in tree.effort],
         velocity_limits=[float(v) for v in tree.velocity],
         joint_damping=[float(v) for v in tree.damping],
+        joint_friction=[float(v) for v in tree.friction],
+        damping_in_model=bool(damping),
         link_masses=dict(tree.link_masses),
         body_masses=[float(v) for v in tree.mass],
         total_moving_mass=float(tree.mass.sum()),
@@ -280,10 +307,78 @@ def _system_from_urdf(path_or_string, locked_joints, gravity, name, extra_params
     params.update(extra_params or {})
     assumptions = [
         f"rigid-body model from URDF {tree.robot_name!r}: fixed base, ideal joints, inertial parameters as given "
-        "in the URDF (no motor rotor inertia/armature, no joint friction)",
+        "in the URDF (no motor rotor inertia/armature, no Coulomb joint friction)",
+        (
+            "joint viscous damping from the URDF <dynamics damping> as D = diag(damping)"
+            if damping
+            else "no joint damping (D = 0; the URDF <dynamics damping> is not used)"
+        ),
     ]
     if locked:
         assumptions.append("joints locked (treated as rigid): " + ", ".join(f"{k} = {v:g}" for k, v in locked.items()))
+    D = None
+    if damping:
+        d = np.asarray(tree.damping, dtype=np.float64)
+        D = _ConstantDamping(d)
     return MechanicalSystem(
-        M, U, n, name=name or tree.robot_name, params=params, assumptions=tuple(assumptions), q_check=q_check
+        M,
+        U,
+        n,
+        D=D,
+        name=name or tree.robot_name,
+        params=params,
+        assumptions=tuple(assumptions),
+        q_check=q_check,
+        kinetic_terms=kinetic_terms,
     )
+
+
+class _ConstantDamping:
+    """``D(q, p) = diag(d)``, hashable by value (one compilation per damping vector)."""
+
+    def __init__(self, d):
+        self.d = tuple(float(v) for v in d)
+
+    def __call__(self, q, p):
+        return jnp.diag(jnp.asarray(self.d, dtype=jnp.result_type(q, p, float)))
+
+    def __eq__(self, other):
+        return isinstance(other, _ConstantDamping) and other.d == self.d
+
+    def __hash__(self):
+        return hash(("_ConstantDamping", self.d))
+
+
+def urdf_dynamics(path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81)):
+    """The rigid-body algorithms of a URDF tree as jitted JAX functions (for checks and custom fields).
+
+    Parameters
+    ----------
+    path_or_string, locked_joints, gravity
+        As in `from_urdf`.
+
+    Returns
+    -------
+    dict
+        ``M(q)`` (CRBA), ``U(q)``, ``rnea(q, qd, qdd)`` (inverse dynamics
+        ``M qdd + C(q, qd) qd + grad U``), ``aba(q, qd, tau)`` (forward dynamics
+        ``M^-1 (tau - C qd - grad U)`` by CRBA and Cholesky), ``coriolis(q, qd)``
+        (the Christoffel Coriolis matrix ``C`` with ``C qd`` the Coriolis vector and
+        ``Mdot - 2 C`` skew, as Pinocchio's ``computeCoriolisMatrix``),
+        ``kinetic_terms(q, qd)`` (see `MechanicalSystem.kinetic_terms`).
+    """
+    tree, g, _, _ = _parse(path_or_string, locked_joints, gravity)
+    M, U, rnea, kt = _jitted_functions(tree, g)
+
+    @jax.jit
+    def aba(q, qd, tau):
+        L = jnp.linalg.cholesky(M(q))
+        return jax.scipy.linalg.cho_solve((L, True), tau - rnea(q, qd, jnp.zeros_like(qd)))
+
+    @jax.jit
+    def coriolis(q, qd):
+        # c(q, qd) = C qd is quadratic in qd with Christoffel symbols symmetric in the velocity indices,
+        # so d c / d qd = 2 C
+        return 0.5 * jax.jacfwd(lambda v: rnea(q, v, jnp.zeros_like(v), with_gravity=False))(qd)
+
+    return dict(M=M, U=U, rnea=rnea, aba=aba, coriolis=coriolis, kinetic_terms=kt)

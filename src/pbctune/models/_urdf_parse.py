@@ -6,7 +6,7 @@ import math
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from typing import Mapping, Optional
+from typing import Mapping, Optional, overload
 
 import numpy as np
 
@@ -42,6 +42,7 @@ class _Joint:
     velocity: float
     damping: float
     mimic: Optional[str]
+    friction: float = 0.0
 
 
 def _rpy_matrix(rpy) -> np.ndarray:
@@ -71,6 +72,10 @@ def _floats(text, n, what) -> np.ndarray:
     return np.array(vals)
 
 
+@overload
+def _float_attr(elem, attr, what) -> Optional[float]: ...
+@overload
+def _float_attr(elem, attr, what, default: float) -> float: ...
 def _float_attr(elem, attr, what, default=None) -> Optional[float]:
     text = elem.get(attr) if elem is not None else None
     if text is None:
@@ -199,10 +204,28 @@ def _parse_joint(el, links) -> _Joint:
     effort = _float_attr(lim, "effort", f"{what} <limit>", math.inf)
     velocity = _float_attr(lim, "velocity", f"{what} <limit>", math.inf)
     damping = _float_attr(el.find("dynamics"), "damping", f"{what} <dynamics>", 0.0)
+    friction = _float_attr(el.find("dynamics"), "friction", f"{what} <dynamics>", 0.0)
+    if not (math.isfinite(damping) and damping >= 0) or not (math.isfinite(friction) and friction >= 0):
+        raise ModelError(
+            f"{what} <dynamics>: damping ({damping}) and friction ({friction}) must be finite and non-negative."
+        )
     mimic_el = el.find("mimic")
     mimic = (mimic_el.get("joint") or "?") if mimic_el is not None else None
     return _Joint(
-        name, jtype, ends["parent"], ends["child"], xyz, rpy, axis, lower, upper, effort, velocity, damping, mimic
+        name,
+        jtype,
+        ends["parent"],
+        ends["child"],
+        xyz,
+        rpy,
+        axis,
+        lower,
+        upper,
+        effort,
+        velocity,
+        damping,
+        mimic,
+        friction,
     )
 
 
@@ -263,6 +286,7 @@ class _Tree:
     link_masses: dict
     base_mass: float
     body_links: list  # links lumped into each body
+    friction: Optional[list] = None  # URDF <dynamics friction> per movable joint (Coulomb; informational)
 
 
 def _lump(props, body, R, p, link: _Link):
@@ -347,6 +371,7 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
         effort=[],
         velocity=[],
         damping=[],
+        friction=[],
         body_links=[],
     )
     props = {-1: [0.0, np.zeros(3), np.zeros((3, 3))]}
@@ -368,6 +393,7 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
             info["effort"].append(j.effort)
             info["velocity"].append(j.velocity)
             info["damping"].append(j.damping)
+            info["friction"].append(j.friction)
             info["body_links"].append([])
             props[k] = [0.0, np.zeros(3), np.zeros((3, 3))]
             body, R, p = k, np.eye(3), np.zeros(3)
@@ -436,6 +462,7 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
         effort=info["effort"],
         velocity=info["velocity"],
         damping=info["damping"],
+        friction=info["friction"],
         link_masses={name: float(link.mass) for name, link in links.items()},
         base_mass=float(props[-1][0]),
         body_links=info["body_links"],
