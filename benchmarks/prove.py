@@ -1,18 +1,25 @@
 """Proven rates (issue 10): the rate proved on the whole certified set, against the sampled and the true rate.
 
-Run ``python benchmarks/prove.py [--cases pendulum,pelican,...] [--budget 120]``.
+Run ``python benchmarks/prove.py [--cases pendulum,pelican,...] [--budget 120] [--which sharp|best]``.
 
-For each case: `pbctune.certify` (sampled, ``optimize=False``: the sharp
-certificate ``S = H + eps p^T A^T grad U``), then `prove_rate` of that ``S``
-on its level set (bisection on alpha, every leaf re-proven in arb; the level
-is lowered when its set leaves the region, which the output says). Printed:
-proven rate, sampled (sharp) rate, true local rate, seconds, status, boxes.
-Timings are wall-clock on this machine and depend on its load.
+For each case: `pbctune.certify` (sampled, with the falsifier; ``optimize=False``
+unless ``--which best``: the sharp certificate ``S = H + eps p^T A^T grad U``),
+then `prove_rate` of that ``S`` on its level set (bisection on alpha, every leaf
+re-proven in arb; the level is lowered when its set leaves the region, which the
+output says). Printed: proven rate, sampled rate (after the falsifier) and what
+sampling alone claimed, true local rate, seconds, status, boxes, and the load
+average. Timings are wall-clock on this machine and depend on its load.
+
+Targets of issue 10: pendulum, Pelican, IWP, ball-and-beam proven >= 0.95 x sampled
+in <= 10 s; PERA S1-S3 (default region) >= 0.95 x true in <= 60 s; PERA on
+|q - q*| <= 0.5 rad, speeds <= 5 rad/s and UR5/Panda (gravity compensation):
+proven rate and seconds (or the bottleneck).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -42,26 +49,40 @@ def cases():
         pb.pid_pbc(m.pera(), kp=PERA_GAINS["S1"][0], ki=PERA_GAINS["S1"][1], q_star=PERA_Q_STAR),
         "large",
     )
+    for robot in ("ur5", "panda"):
+        out[robot] = lambda robot=robot: (_robot_loop(robot), None)
     return out
 
 
-def run(name, build, budget):
+def _robot_loop(name):
+    from pbctune.cli._registry import MODELS
+
+    spec = MODELS[name]
+    sysm = pb.models.robot(name)
+    return pb.pid_pbc(sysm, spec.kp, spec.ki, spec.kd, q_star=spec.q_star, gravity_compensation=True)
+
+
+def run(name, build, budget, which="sharp"):
     cl, reg = build()
     region = None
     if reg == "large":  # |q - q*| <= 0.5 rad, joint speeds <= 5 rad/s
         region = pb.default_region(cl, q_radius=0.5, v_radius=5.0)
     t0 = time.perf_counter()
-    cert = pb.certify(cl, region=region, optimize=False, empirical=False)
+    cert = pb.certify(cl, region=region, optimize=which != "sharp", empirical=False)
     t_cert = time.perf_counter() - t0
+    rc = cert.best if which == "best" else getattr(cert, which)
+    claimed = cert.falsifier.get(rc.name, {}).get("claimed_rate", rc.rate)
     t0 = time.perf_counter()
-    pf = prove_rate(cert, "sharp", budget_s=budget)
+    pf = prove_rate(cert, rc.name, level=rc.level * (1 - 1e-6), budget_s=budget)  # as certify(..., prove=True)
     t_prove = time.perf_counter() - t0
     lowered = " (level lowered: claimed set leaves the region)" if pf.info.get("level_lowered") else ""
+    tr = cert.true_local_rate
+    ratio = pf.proven_rate / rc.rate if np.isfinite(pf.proven_rate) else float("nan")
     print(
-        f"{name:16s} proven {pf.proven_rate:10.6g}  sampled {cert.sharp.rate:10.6g}  true {cert.true_local_rate:10.6g}"
-        f"  ratio {pf.proven_rate / cert.sharp.rate if np.isfinite(pf.proven_rate) else float('nan'):6.3f}"
+        f"{name:16s} proven {pf.proven_rate:10.6g}  sampled {rc.rate:10.6g} ({rc.name}; sampling alone {claimed:.6g})"
+        f"  true {tr:10.6g}  proven/sampled {ratio:6.3f}  proven/true {pf.proven_rate / tr:6.3f}"
         f"  {t_prove:7.1f} s (certify {t_cert:5.1f} s)  {pf.status}, {pf.boxes} boxes, depth {pf.max_depth}"
-        f"{lowered}",
+        f"{lowered}  [load {os.getloadavg()[0]:.1f}]",
         flush=True,
     )
     return pf
@@ -71,11 +92,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(cases()))
     ap.add_argument("--budget", type=float, default=120.0)
+    ap.add_argument("--which", default="sharp", choices=["sharp", "best", "optimized"])
     args = ap.parse_args(argv)
     allc = cases()
     for name in args.cases.split(","):
         try:
-            run(name, allc[name], args.budget)
+            run(name, allc[name], args.budget, args.which)
         except Exception as exc:  # noqa: BLE001  report and go on: one unsupported model does not stop the table
             print(f"{name:16s} FAILED: {type(exc).__name__}: {str(exc)[:300]}", flush=True)
 

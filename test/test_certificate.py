@@ -121,7 +121,10 @@ def test_sharp_rate_is_min_of_minus_Sdot_over_2S_on_the_sublevel_set(certs):
     import scipy.linalg
 
     loc = 0.5 * scipy.linalg.eigh(-HSd, HS, eigvals_only=True)[0]
-    assert c.sharp.rate == pytest.approx(min(r, loc), rel=1e-9)
+    # ... or, lower still, at a state of the set that the falsifier found (it never raises a rate)
+    found = c.falsifier["sharp"]["min_rate_found"]
+    attained = min(r, loc) if found is None else min(r, loc, found)
+    assert c.sharp.rate == pytest.approx(attained, rel=1e-9)
 
 
 @pytest.mark.parametrize("kind", ["phi", "constant", "ATK"])

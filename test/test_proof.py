@@ -129,3 +129,26 @@ def test_pendulum_proven_rate_below_sampled_and_true():
     pf = prove_rate(cert, "sharp", budget_s=300)
     assert pf.status == "proven"
     assert 0.95 * cert.sharp.rate <= pf.proven_rate <= cert.sharp.rate <= cert.true_local_rate
+
+
+def test_certify_prove_argument_is_checked(pend):
+    cl, _, _ = pend
+    with pytest.raises(pb.InputError, match="prove must be"):
+        pb.certify(cl, prove="yes", empirical=False)
+    with pytest.raises(pb.InputError, match="prove_budget_s"):
+        pb.certify(cl, prove=True, prove_budget_s=0, empirical=False)
+
+
+@pytest.mark.slow
+def test_certify_with_prove_reports_the_proof():
+    """certify(prove=True): proven_rate <= sampled (after the falsifier) <= true; JSON keys and the summary row."""
+    import json
+
+    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
+    cert = pb.certify(cl, optimize=False, empirical=False, prove=True, prove_budget_s=300)
+    d = json.loads(cert.to_json())
+    assert d["proof"]["status"] == "proven" and d["proof"]["certificate"] == "sharp"
+    assert d["proven_rate"] == pytest.approx(cert.proven_rate)
+    assert 0.9 * cert.sharp.rate <= cert.proven_rate <= cert.sharp.rate <= cert.true_local_rate
+    row = next(line for line in cert.summary().splitlines() if line.startswith("proven"))
+    assert "proven, S of sharp" in row

@@ -42,8 +42,35 @@ def _chol2(a, b, c):
     return l11, l21, jnp.sqrt(c - l21 * l21)
 
 
+_M0 = [["2.0", "0.1", "0.3"], ["0.1", "1.5", "-0.2"], ["0.3", "-0.2", "1.8"]]
+
+
+def _lax_linalg(x):
+    """``cholesky`` and ``triangular_solve`` primitives (the n > 4 models' M^-1 and Md^-1 use them)."""
+    import jax.scipy.linalg as jsl
+
+    A = jnp.array([[float(v) for v in r] for r in _M0]) + 0.5 * jnp.outer(x, x)
+    L = jnp.linalg.cholesky(A)
+    y = jsl.solve_triangular(L, x, lower=True)
+    z = jsl.solve_triangular(L, x, lower=True, trans=1)
+    w = jax.lax.linalg.triangular_solve(L, x[None], left_side=False, lower=True, transpose_a=True)
+    return jnp.sum(L * jnp.arange(1.0, 10.0).reshape(3, 3)) + y @ jnp.array([1.0, 2.0, 3.0]) + 2 * z.sum() + w.sum()
+
+
+def _mp_lax_linalg(x):
+    A = mp.matrix([[D(v) for v in r] for r in _M0]) + D("0.5") * mp.matrix(x) * mp.matrix(x).T
+    L = mp.cholesky(A)
+    y = mp.lu_solve(L, mp.matrix(x))
+    z = mp.lu_solve(L.T, mp.matrix(x))
+    w = mp.lu_solve(L, mp.matrix(x))  # x L^T = b: L w^T = b^T
+    return sum(L[i, j] * (3 * i + j + 1) for i in range(3) for j in range(3)) + sum(
+        (i + 1) * y[i] + 2 * z[i] + w[i] for i in range(3)
+    )
+
+
 # (jax function of x (3,), mpmath function of a list of 3 mpf, box centre, half-width) -- decimals in mpmath
 CASES = {
+    "lax_linalg": (_lax_linalg, _mp_lax_linalg),
     "arith": (
         lambda x: (x[0] + 0.16) * x[1] - x[2] / (2.5 + x[0]) - (-x[1]),
         lambda x: (x[0] + D("0.16")) * x[1] - x[2] / (D("2.5") + x[0]) + x[1],

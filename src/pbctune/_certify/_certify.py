@@ -13,6 +13,8 @@ from .._util._options import STRUCTURE_CHOICES, check_choice
 from .._util._progress import Progress
 from ._canonical import canonical_form
 from ._empirical import _empirical
+from ._falsify import check_sample_plan, falsify_certificates
+from ._guards import check_certify_arguments, check_finite_terms, check_region_limits
 from ._lyapunov import LyapunovFamily
 from ._optimize import _optimize
 from ._pointwise import (
@@ -27,6 +29,9 @@ from ._result import Certificate, RateCertificate
 from ._sampling import _boundary_min, draw_samples
 
 __all__ = ["certify"]
+
+#: ``certify(..., prove="auto")`` proves loops with at most this many degrees of freedom.
+AUTO_PROVE_MAX_DOF = 1
 
 
 def certify(
@@ -45,6 +50,8 @@ def certify(
     seed=0,
     bisection_tol=1e-3,
     progress=False,
+    prove=False,
+    prove_budget_s=60.0,
 ) -> Certificate:
     r"""Certify exponential stability of a closed loop over a region and compute its rates.
 
@@ -84,6 +91,17 @@ def certify(
         Relative tolerance of the bisection on the optimized rate.
     progress : bool or callable
         Print progress to stderr (or pass each message to a callable).
+    prove : {False, True, "auto"}
+        Prove the best certificate's claim with rigorous arithmetic (`prove_rate`:
+        interval branch and bound, every leaf re-proven in arb) and report
+        ``proven_rate`` and ``proof``. Not the default: on 2 cores proving takes
+        tens of seconds to minutes for a 2-state loop (the pendulum) and minutes
+        to build for 4 states. ``"auto"`` proves loops of at most
+        ``AUTO_PROVE_MAX_DOF`` (1) degrees of freedom; ``True`` tries any loop.
+        Either way the proof stops at ``prove_budget_s`` ("inconclusive").
+        Without proving, ``proven_rate`` is NaN and ``proof`` None ("not computed").
+    prove_budget_s : float
+        Wall-clock budget of the proof (seconds).
 
     Returns
     -------
@@ -96,6 +114,15 @@ def certify(
         strongly convex), C2 or C3 (``D_d > 0``) fails at a sampled point (the
         message gives the point and the remedy); or no ``eps`` makes ``S`` a
         certificate on the region.
+
+    Notes
+    -----
+    Every valid rate is attacked by the falsifier (`falsify_certificates`): local
+    searches from the worst samples and from the level set's boundary lower the
+    level to the smallest ``S`` found on the region's faces and the rate (and
+    ``k1``, ``k2``) to what they cannot refute; ``Certificate.falsifier`` records
+    them. The searches use fixed numbers of starts, so a certificate depends only
+    on its inputs and ``seed``.
     """
     say = Progress(progress, "certify")
     timings = {}
@@ -106,6 +133,10 @@ def certify(
 
     cl = closed_loop
     check_choice(structure, STRUCTURE_CHOICES, "structure")
+    check_certify_arguments(n_samples, n_boundary, n_verify, n_traj, seed, optimize, empirical, bisection_tol)
+    check_region_limits(cl, region)
+    check_sample_plan(cl.n, n_samples, n_boundary, n_verify, optimize)
+    _check_prove(prove, prove_budget_s)
     cf = canonical_form(cl)
     n = cf.n
     truth = _true_rate_or_raise(cl)
@@ -121,9 +152,15 @@ def certify(
     fam_opt = LyapunovFamily(cf, structure) if optimize else None
     samples = draw_samples(cf, region, n_samples, n_boundary, seed)
     # the equilibrium itself is appended: its Upsilon enters mu (the other statistics use the samples only)
-    d = pointwise(region_terms, (fam, fam_opt), np.vstack([samples.x, np.zeros((1, 2 * n))]))
+    d = pointwise(
+        region_terms,
+        (fam, fam_opt),
+        np.vstack([samples.x, np.zeros((1, 2 * n))]),
+        progress=say.counter("design samples"),
+    )
     origin = {k: v[-1] for k, v in d.items()}
     d = {k: v[:-1] for k, v in d.items()}
+    check_finite_terms(d, samples.x_original, n)
     lap("evaluate")
     say(f"evaluated {len(samples.x)} design samples")
 
@@ -157,6 +194,17 @@ def certify(
         )
     lap("optimize")
     _cap_levels_at_boundary(cf, (fam, fam_opt), region, Jc, seed, sharp, corrected, optimized if optimize else None)
+    falsifier = falsify_certificates(
+        cf,
+        (fam, fam_opt),
+        region,
+        (samples, verify),
+        (sharp, corrected, optimized if optimize else None),
+        _region_hessian(fam, fam_opt, Jc, region),
+        seed,
+        say=say,
+    )
+    lap("falsify")
 
     cert = Certificate(
         closed_loop=cl,
@@ -177,8 +225,15 @@ def certify(
         families=(fam, fam_opt),
         worst_points=worst,
         timings=timings,
-        **bounds,
+        falsifier=falsifier,
+        beta_min=bounds["beta_min"],
+        beta_max=bounds["beta_max"],
+        A_norm=bounds["A_norm"],
+        Phi_norm=bounds["Phi_norm"],
     )
+    if prove is True or (prove == "auto" and n <= AUTO_PROVE_MAX_DOF):
+        _prove(cert, prove_budget_s, seed, say)
+        lap("prove")
     if empirical:
         _empirical(cert, n_traj, seed, say)
         lap("simulate")
@@ -268,3 +323,62 @@ def _cap_levels_at_boundary(cf, fams, region, Jc, seed, sharp, corrected, optimi
                 cf, fams, region, HH2 + np.tensordot(th, HC2, 1), Jc, lambda dd: dd["H"] + dd["C_opt"] @ th, seed
             ),
         )
+
+
+def _check_prove(prove, budget) -> None:
+    if prove not in (False, True, "auto"):
+        raise InputError(f"prove must be False, True or 'auto'; got {prove!r}.")
+    if isinstance(budget, bool) or not isinstance(budget, (int, float, np.floating)) or not float(budget) > 0:
+        raise InputError(f"prove_budget_s must be a positive number of seconds, e.g. 60; got {budget!r}.")
+
+
+def _region_hessian(fam, fam_opt, Jc, region):
+    """``rc -> Hess S(x*)`` in the region's coordinates (the falsifier's face models)."""
+    H1 = hessians_at_origin(fam)
+    H2 = hessians_at_origin(fam_opt) if fam_opt is not None else None
+
+    def hess(rc):
+        if rc.structure in ("constant", "ATK"):
+            HH, HC = H2[0], H2[1]
+            th = np.asarray(rc.theta, float).reshape(-1)
+        else:
+            HH, HC = H1[0], H1[1]
+            th = np.atleast_1d(np.asarray(rc.epsilon, float))
+        HS = np.asarray(HH) + np.tensordot(th, np.asarray(HC), 1)
+        return Jc.T @ HS @ Jc if region.coordinates == "original" else HS
+
+    return hess
+
+
+def _prove(cert, budget_s, seed, say) -> None:
+    """`prove_rate` of the best certificate (the sharp one too if time is left); fills ``proven_rate``, ``proof``."""
+    from .._errors import PbcError
+    from ._proof import prove_rate
+
+    t0 = time.perf_counter()
+    names = [cert.best.name] + (["sharp"] if cert.best.name != "sharp" else [])
+    for name in names:
+        left = budget_s - (time.perf_counter() - t0)
+        if left < 1.0:
+            break
+        say(f"proving the {name} certificate (budget {left:.0f} s)")
+        # the set {S <= c (1 - 1e-6)}: the falsifier puts c within 1e-9 of min S on the faces, where (a) would need
+        # boxes of 1e-6 of the region; the proof's level is reported with it
+        level = float(getattr(cert, name).level) * (1 - 1e-6)
+        try:
+            pf = prove_rate(cert, name, level=level, budget_s=left, seed=seed)
+        except PbcError as exc:  # e.g. a primitive the interval interpreter does not cover, or a Ball region
+            cert.proof = {"status": "inconclusive", "certificate": name, "reason": str(exc)}
+            continue
+        d = dict(pf.to_dict(), certificate=name)
+        if (
+            cert.proof is None
+            or "reason" in cert.proof
+            or (np.isfinite(pf.proven_rate) and not pf.proven_rate <= cert.proven_rate)
+        ):
+            cert.proof = d
+            if np.isfinite(pf.proven_rate):
+                cert.proven_rate = float(pf.proven_rate)
+        say(f"proof of {name}: {pf.status}, proven rate {pf.proven_rate:.6g} 1/s in {pf.seconds:.1f} s")
+        if np.isfinite(cert.proven_rate):
+            break

@@ -29,9 +29,20 @@ def _empirical(cert, n_traj, seed, say):
     # fewer steps there than simulate's default Kvaerno4 (whose PI step control was seen to stall at rtol 1e-9
     # on a lightly damped loop); the plain I controller is the fallback.
     rtol, atol = 1e-9, 1e-12
+    bar = say.counter("simulated trajectories") if hasattr(say, "counter") else None
+    if bar is not None:
+        bar(0, len(x0))  # starts the clock: the batches report as they finish
     try:
         sim = simulate(
-            cert.closed_loop, x0, t_final, n_points=801, rtol=rtol, atol=atol, solver="kvaerno5", max_steps=200_000
+            cert.closed_loop,
+            x0,
+            t_final,
+            n_points=801,
+            rtol=rtol,
+            atol=atol,
+            solver="kvaerno5",
+            max_steps=200_000,
+            progress=bar or False,
         )
     except PbcError as first:
         say(f"simulation failed ({first}); retrying with the I step-size controller")
@@ -47,6 +58,7 @@ def _empirical(cert, n_traj, seed, say):
                 pcoeff=0.0,
                 icoeff=1.0,
                 max_steps=400_000,
+                progress=bar or False,
             )
         except PbcError as exc:
             raise PbcError(

@@ -220,11 +220,14 @@ class LyapunovFamily(eqx.Module):
         Hdot = -p @ mm(D, p)
         gdot = mm(Hu, qdot)
         if self.kind == "phi":
-            Phi = A.T if self.phi_spec == "AT" else self.phi_fn(q)
             if self.phi_spec == "AT":
+                Phi = A.T
                 Phid = cf.A_dot(q, qdot, geo=geo).T
             else:
-                Phid = jax.jvp(self.phi_fn, (q,), (qdot,))[1]
+                phi_fn = self.phi_fn
+                assert phi_fn is not None  # kind "phi" always has one
+                Phi = phi_fn(q)
+                Phid = jax.jvp(phi_fn, (q,), (qdot,))[1]
             Pg = mm(Phi, g)
             C = jnp.atleast_1d(p @ Pg)
             Cdot = jnp.atleast_1d(pdot @ Pg + p @ mm(Phid, g) + p @ mm(Phi, gdot))

@@ -26,7 +26,21 @@ class _RateLP:
     margin on *all* rows is positive proves feasibility.
     """
 
-    def __init__(self, H, C, Hd, Cd, r2, HH, HC, HHd, HCd, theta_bound, pos_margin, k_active=1024):
+    def __init__(
+        self,
+        H: np.ndarray,
+        C: np.ndarray,
+        Hd: np.ndarray,
+        Cd: np.ndarray,
+        r2: np.ndarray,
+        HH: np.ndarray,
+        HC: np.ndarray,
+        HHd: np.ndarray,
+        HCd: np.ndarray,
+        theta_bound: float,
+        pos_margin: float,
+        k_active: int = 1024,
+    ):
         import cvxpy as cp
 
         self.cp = cp
@@ -78,7 +92,7 @@ class _RateLP:
             with warnings.catch_warnings():  # "optimal_inaccurate" is accepted: every answer is re-checked
                 warnings.simplefilter("ignore", UserWarning)
                 self.prob.solve(solver=self.cp.CLARABEL)
-        except self.cp.error.SolverError:
+        except self.cp.SolverError:
             return -np.inf, None
         if self.prob.status not in ("optimal", "optimal_inaccurate") or self.tau.value is None:
             return -np.inf, None
@@ -140,6 +154,8 @@ def _optimize(cf, fams, region, d, samples, Jc, truth, seed, n_verify, tol, say)
         )
     best = theta
     it = 0
+    steps = min(60, max(1, int(np.ceil(np.log2(1.0 / tol))))) if tol > 0 else 60  # halvings to reach tol
+    bar = say.counter("LP bisection")
     while hi - lo > tol * truth and it < 60:
         mid = 0.5 * (lo + hi)
         tau, th = lp.solve(mid)
@@ -148,6 +164,8 @@ def _optimize(cf, fams, region, d, samples, Jc, truth, seed, n_verify, tol, say)
         else:
             hi = mid
         it += 1
+        bar(it, max(steps, it))
+    bar(max(steps, it), max(steps, it))
     say(
         f"optimized (LP, {it} bisection steps, {lp.solves} active-set solves): {lo:.6g} 1/s on the design "
         "samples; verifying"
@@ -157,12 +175,12 @@ def _optimize(cf, fams, region, d, samples, Jc, truth, seed, n_verify, tol, say)
     S_d = H + C @ best
     ratio = -(Hd + Cd @ best) / (2 * S_d)
     _, level_d, inside_d = _sublevel_rate(H, C, Hd, Cd, samples.on_boundary, best)
-    worst_idx = np.argsort(np.where(inside_d, ratio, np.inf))[:64]
+    worst_idx = np.argsort(np.where(np.asarray(inside_d, dtype=bool), ratio, np.inf))[:64]
     ref = _refine(cf, region, samples.x_original[worst_idx], 16, seed + 2000)
     Xv = np.vstack([ver.x, ref.x])
     Xo = np.vstack([ver.x_original, ref.x_original])
     onb_v = np.concatenate([ver.on_boundary, np.zeros(len(ref.x), dtype=bool)])
-    dv = pointwise(region_terms, fams, Xv)
+    dv = pointwise(region_terms, fams, Xv, progress=say.counter("verification samples"))
     Hv, Cv, Hdv, Cdv = dv["H"], dv["C_opt"], dv["Hdot"], dv["Cdot_opt"]
     # the sublevel set must lie in the region: the level is the min over both boundary sets
     Sv = Hv + Cv @ best

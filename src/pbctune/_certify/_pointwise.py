@@ -42,6 +42,8 @@ def pointwise(fn, obj, X, extra=None, *, chunk=_CHUNK, progress=None):
     if k == 0:
         raise InputError("X holds no points to evaluate; give an array of shape (k, 2n) with k >= 1.")
     outs = []
+    if progress is not None:
+        progress(0, k)  # starts the clock (the first chunk includes the compilation)
     for start, xb, keep in chunks(X, chunk):
         ob = _vmapped(fn, obj, jnp.asarray(xb), extra)
         outs.append(jax.tree_util.tree_map(lambda a, keep=keep: np.asarray(a)[:keep], ob))

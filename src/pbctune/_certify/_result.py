@@ -109,6 +109,15 @@ class Certificate:
         sublevel set lay under its envelope (``holds``, ``trajectories``, ``violations``), up to the
         simulation's ``resolution`` (ten times ``rtol ||x*|| + atol``; below it the integration cannot
         tell a violation from round-off).
+    falsifier : dict
+        Per valid rate: what the adversarial falsifier searched (face minima of ``S``, local minima of
+        ``-Sdot/(2S)`` and of ``S/||x - x*||^2`` on the certified set) and what it lowered.
+    proven_rate : float
+        The rate proved on the whole certified set with rigorous arithmetic (`prove_rate`); NaN when
+        not computed (``certify(..., prove=False)``) or when nothing was proven.
+    proof : dict or None
+        The proof block (`Proof.to_dict` plus ``certificate``: which rate's ``S`` was proven); None when
+        not computed.
     """
 
     closed_loop: Any
@@ -137,6 +146,9 @@ class Certificate:
     envelope_check: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     worst_points: dict = field(default_factory=dict)
+    falsifier: dict = field(default_factory=dict)
+    proven_rate: float = float("nan")
+    proof: Optional[dict] = None
 
     # ----------------------------------------------------------- accessors
     @property
@@ -218,6 +230,9 @@ class Certificate:
             "envelope_check": jsonable(self.envelope_check),
             "worst_points": jsonable(self.worst_points),
             "timings_s": {k: round(v, 3) for k, v in self.timings.items()},
+            "falsifier": jsonable(self.falsifier),
+            "proven_rate": finite_or_none(self.proven_rate),
+            "proof": jsonable(self.proof) if self.proof is not None else None,
         }
 
     def to_json(self, path=None, **kw) -> str:
@@ -243,6 +258,16 @@ class Certificate:
                 "optimized": f"optimized, Phi {rc.structure}",
             }[rc.name]
             rows.append((label, rc.rate, "NOT a bound" if not rc.valid else "certified"))
+        if self.proof is None:
+            rows.append(("proven (rigorous, arb)", float("nan"), "not computed (certify(..., prove=True))"))
+        else:
+            pf = self.proof
+            st = f"{pf.get('status')}, S of {pf.get('certificate')}"
+            if pf.get("seconds") is not None:
+                st += f", {pf.get('boxes', 0)} boxes, {pf['seconds']:.1f} s"
+            if pf.get("level") is not None:
+                st += f", on S <= {pf['level']:.6g}"
+            rows.append(("proven (rigorous, arb)", self.proven_rate, st))
         lines = [
             f"Certificate for {self.closed_loop.system.name} ({self.closed_loop.describe().get('controller', '')})",
             f"region: {self.region.describe(self.canonical.n)}",

@@ -7,13 +7,15 @@ builds on it.
 * `Interval`, `IntervalBackend`: vectorized numpy intervals, outward rounding (fast path);
 * `ArbBackend` (python-flint arb balls), `MpmathIVBackend` (mpmath ``iv``): rigorous
   re-confirmation and cross-checks;
-* `evaluate`: a closed jaxpr over enclosures; `UnsupportedPrimitiveError`;
+* `evaluate`: a closed jaxpr over enclosures; `UnsupportedPrimitiveError`; `_lapack` adds the rules of
+  ``cholesky`` and ``triangular_solve`` (registered on import of this package);
 * `psd_interval`, `psd_arb`, `eig_lower_arb`: positive semidefiniteness of symmetric interval matrices.
 """
 
 from ._arb import ArbBackend, MpmathIVBackend, arb_bounds, arb_precision, to_arb
 from ._interval import LIBM_ULPS, Interval, IntervalBackend, decimal_enclosure
 from ._jaxpr import UnsupportedPrimitiveError, evaluate, make_closed_jaxpr, register, supported_primitives
+from ._lapack import _cholesky as _cholesky_rule  # noqa: F401  (registers cholesky and triangular_solve)
 from ._psd import eig_lower_arb, eig_lower_interval, psd_arb, psd_interval
 
 __all__ = [

@@ -76,6 +76,7 @@ class BoxProver:
         self.h = np.asarray(half_widths, dtype=np.float64)
         self.d = d = len(self.h)
         self.near_factor = float(near_factor)
+        self.splits_per_level = 2  # bisections of each failing box per level of the tree
         z0, th0 = jnp.zeros(d), jnp.asarray(self.theta)
         f0 = lambda z, th: (S(z, th), Sd(z, th))  # noqa: E731
         f1 = lambda z, th: (jax.grad(S)(z, th), jax.grad(Sd)(z, th))  # noqa: E731
@@ -361,6 +362,18 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
         dim = self._split_dims(fail, alpha, faces)
         lo2, hi2 = _split(fail.lo, fail.hi, dim)
         d2 = np.concatenate([fail.depth, fail.depth]) + 1
+        for _ in range(self.splits_per_level - 1):  # fewer levels, fewer (costly) interpreter passes
+            # the children inherit the parent's enclosures to choose their next dimension (only a heuristic)
+            E2 = _take(fail.E, np.concatenate([np.arange(len(fail.lo))] * 2))
+            E2["r"] = 0.5 * (hi2 - lo2)
+            par = _Tree(lo2, hi2, d2, E2)
+            dim = self._split_dims(par, alpha, faces)
+            lo2, hi2 = _split(lo2, hi2, dim)
+            d2 = np.concatenate([d2, d2]) + 1
+            fail = _Tree(lo2, hi2, d2, _take(E2, np.concatenate([np.arange(len(E2["r"]))] * 2)))
+            fail.E["r"] = 0.5 * (hi2 - lo2)
+            if len(tree.lo) + len(lo2) > max_boxes:
+                break
         parts = [keep]
         for s in range(0, len(lo2), chunk):
             sl = slice(s, s + chunk)

@@ -464,6 +464,8 @@ _RULES.update(
         "not": _logic("not"),
     }
 )
+
+
 for _n in (
     "pjit",
     "jit",
@@ -489,8 +491,23 @@ def register(name: str, rule: Callable) -> None:
 
 
 # --------------------------------------------------------------------------- driver
+_LIVE: dict = {}
+
+
 def _live(jaxpr, wanted):
-    """Indices of the equations needed for the outputs ``wanted`` (backward liveness)."""
+    """Indices of the equations needed for the outputs ``wanted`` (backward liveness), cached per program."""
+    key = (id(jaxpr), tuple(id(v) for v in wanted))
+    hit = _LIVE.get(key)
+    if hit is not None and hit[0] is jaxpr:
+        return hit[1]
+    if len(_LIVE) > 4096:
+        _LIVE.clear()
+    keep = _live_uncached(jaxpr, wanted)
+    _LIVE[key] = (jaxpr, keep, list(wanted))  # the references keep the ids valid
+    return keep
+
+
+def _live_uncached(jaxpr, wanted):
     from jax.extend.core import Var
 
     need = {v for v in wanted if isinstance(v, Var)}
