@@ -30,9 +30,14 @@ from ._errors import (
     CertificateError,
     EquilibriumError,
     GainError,
+    InputError,
     MatchingError,
     ModelError,
+    NonFiniteError,
+    OptionError,
+    OutputError,
     PbcError,
+    SamplePlanError,
 )
 from ._interop import to_control
 from ._loop import (
@@ -50,6 +55,7 @@ from ._loop import (
 )
 from ._paper import GainSetResult, ReproduceResult, check_claims, reproduce
 from ._simulate import SimulationResult, empirical_rate, joint_empirical_rates, simulate
+from ._sweep import sweep
 from ._tune import (
     GainSpace,
     RateMap,
@@ -104,10 +110,16 @@ __all__ = [
     "synthesize",
     "Synthesis",
     "PbcError",
+    "InputError",
+    "OptionError",
+    "OutputError",
+    "NonFiniteError",
+    "SamplePlanError",
     "ModelError",
     "GainError",
     "EquilibriumError",
     "MatchingError",
     "CertificateError",
     "models",
+    "sweep",
 ]

@@ -6,11 +6,14 @@ __all__ = [
     "PbcError",
     "InputError",
     "OptionError",
+    "SamplePlanError",
     "ModelError",
     "GainError",
     "EquilibriumError",
     "CertificateError",
     "MatchingError",
+    "OutputError",
+    "NonFiniteError",
 ]
 
 
@@ -24,6 +27,10 @@ class InputError(PbcError, TypeError):
 
 class OptionError(InputError):
     """A named option (a string choice such as ``phi``, ``structure``, ``solver``) is not one of its choices."""
+
+
+class SamplePlanError(InputError):
+    """A sample plan too thin for the region's dimension (too few interior, face or verification samples)."""
 
 
 class ModelError(PbcError):
@@ -44,3 +51,11 @@ class MatchingError(PbcError):
 
 class CertificateError(PbcError):
     """No exponential-stability certificate could be established on the region."""
+
+
+class OutputError(PbcError):
+    """An output location cannot be used: not a folder, not writable, or holding a run that would be replaced."""
+
+
+class NonFiniteError(CertificateError):
+    """A model quantity (M, U, their derivatives, S, Sdot) is NaN or infinite at a checked state."""

@@ -25,11 +25,11 @@ def _joint_rates(lam, joint, n):
     real = np.zeros((k, n), dtype=bool)
     for i in range(n):
         mask = joint == i
-        re = np.where(mask, -lam.real, np.inf)
+        re = np.where(mask, -np.real(lam), np.inf)
         j = np.argmin(re, axis=1)
         has = mask.any(axis=1)
         rates[has, i] = re[has, j[has]]
-        im = np.abs(lam[np.arange(k), j].imag)
+        im = np.abs(np.imag(lam[np.arange(k), j]))
         real[:, i] = has & (im <= 1e-9 * np.maximum(1.0, np.abs(lam[np.arange(k), j])))
     return rates, real
 
@@ -54,7 +54,7 @@ def _slow_mode_derivative(A, dA, *, rtol=1e-6, kappa_max=1e4):
         tie, a conjugate pair counted once).
     """
     lam, V = np.linalg.eig(A)
-    re = lam.real
+    re = np.real(lam)
     top = re.max()
     tol = rtol * max(abs(top), 1.0)
     grp = np.nonzero(re >= top - tol)[0]
@@ -71,10 +71,10 @@ def _slow_mode_derivative(A, dA, *, rtol=1e-6, kappa_max=1e4):
                 break
         else:
             clusters.append([k])
-    modes = [c for c in clusters if lam[c[0]].imag >= -tol]  # a conjugate pair counts once
+    modes = [c for c in clusters if np.imag(lam[c[0]]) >= -tol]  # a conjugate pair counts once
     p = dA.shape[-1]
     out = {
-        "eigenvalue": complex(lam[grp[np.argmax(lam[grp].imag)]]),
+        "eigenvalue": complex(lam[grp[np.argmax(np.imag(lam[grp]))]]),
         "kappa": kappa,
         "gap": gap,
         "multiplicity": len(modes),
@@ -94,7 +94,7 @@ def _slow_mode_derivative(A, dA, *, rtol=1e-6, kappa_max=1e4):
     d_r, d_l = -dre.max(axis=0), -dre.min(axis=0)
     d = np.where(np.isclose(d_r, d_l, rtol=1e-6, atol=1e-12), d_r, np.nan)
     if len(modes) == 1 and len(modes[0]) == 1:
-        status = "simple real" if abs(lam[modes[0][0]].imag) <= tol else "complex pair"
+        status = "simple real" if abs(np.imag(lam[modes[0][0]])) <= tol else "complex pair"
     elif any(len(c) > 1 for c in modes):
         status = "repeated"
     else:
@@ -123,7 +123,7 @@ def modal_participation(closed_loop):
     J = linearization(closed_loop)
     lam, V = np.linalg.eig(J)
     W = np.linalg.inv(V)
-    order = np.lexsort((lam.imag, -lam.real))
+    order = np.lexsort((np.imag(lam), -np.real(lam)))
     lam, V, W = lam[order], V[:, order], W[order]
     n = closed_loop.n
     a = np.abs(V[:n]) * np.linalg.norm(W, axis=1)[None, :]
@@ -161,7 +161,7 @@ def joint_true_rates(closed_loop, threshold=1e-3):
         info.append(
             {
                 "rate": float(-lam[k].real),
-                "eigenvalue": [float(lam[k].real), float(lam[k].imag)],
+                "eigenvalue": [float(lam[k].real), float(np.imag(lam[k]))],
                 "participation": float(a[i, k]),
                 "slowest_coupled": {"rate": float(-lam[kc].real), "participation": float(a[i, kc])},
                 "modes": [
@@ -209,4 +209,4 @@ def local_rate(closed_loop) -> float:
         In 1/s; negative if the equilibrium is unstable.
     """
     lam = np.linalg.eigvals(linearization(closed_loop))
-    return float(-lam.real.max())
+    return float(-np.real(lam).max())

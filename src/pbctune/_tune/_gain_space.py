@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import jax.numpy as jnp
 import numpy as np
@@ -28,6 +28,9 @@ from ._builders import (
     _recover_bb,
     _recover_iwp,
 )
+
+if TYPE_CHECKING:
+    from .._loop._closed_loop import ClosedLoop
 
 __all__ = ["GUIDELINE", "DEFAULT_BOUNDS", "GainSpace", "gain_space"]
 
@@ -92,6 +95,12 @@ class GainSpace:
         The parameters varied by default (diagonal gain entries, IDA gains).
     description : str
     """
+
+    # set by `gain_space` after construction (PID-PBC: G and the Hessian term; IDA-PBC: the design loop)
+    _G: np.ndarray
+    _H: np.ndarray
+    _base_cl: ClosedLoop
+    _base_shaping: np.ndarray
 
     def __init__(
         self,

@@ -141,6 +141,7 @@ class _PIDProgram:
             obj = sum(cp.trace(X[mat]) for mat in self.free)
         elif self.cost == "torque":
             tmax = cp.Variable()
+            assert u is not None  # the "torque" cost always comes with x0 (need_u)
             cons += [cp.abs(ur) <= tmax for ur in u]
             obj = tmax + 1e-6 * size
         else:
@@ -148,7 +149,7 @@ class _PIDProgram:
         prob = cp.Problem(cp.Minimize(obj), cons)
         try:
             prob.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError:
+        except cp.SolverError:
             return None
         if prob.status not in ("optimal", "optimal_inaccurate"):
             return None

@@ -12,10 +12,12 @@ import numpy as np
 
 from .._errors import CertificateError, GainError, MatchingError
 from .._loop._spectra import _joint_rates, _modes
+from .._util._io import atomic_write_text
 from .._util._json import jsonable
-from .._util._progress import Progress
+from .._util._progress import Progress, ProgressArg
 from ._certified import _CERT_KEYS, _REDUCED_CERTIFY, _cert_row, _certify_point
 from ._gain_space import GainSpace, gain_space
+from ._rate_map_plots import _dir_text, _joint_of, _runs, plot_curve, plot_heat_map
 
 __all__ = ["RateMap", "rate_map"]
 
@@ -259,8 +261,7 @@ class RateMap:
         """
         text = json.dumps(self.to_dict(), indent=2)
         if path is not None:
-            with open(path, "w") as fh:
-                fh.write(text + "\n")
+            atomic_write_text(path, text + "\n")
         return text
 
     def to_csv(self, path=None) -> str:
@@ -297,8 +298,7 @@ class RateMap:
             w.writerow(row)
         text = buf.getvalue()
         if path is not None:
-            with open(path, "w", newline="") as fh:
-                fh.write(text)
+            atomic_write_text(path, text)
         return text
 
     # ------------------------------------------------------------- figure
@@ -330,191 +330,10 @@ class RateMap:
         if ax is None:
             _, ax = plt.subplots(figsize=(7.5, 4.6))
         if self.ndim == 1:
-            self._plot1(ax, joints, paper)
+            plot_curve(self, ax, joints, paper)
         else:
-            self._plot2(ax)
+            plot_heat_map(self, ax)
         return ax
-
-    def _plot1(self, ax, joints, paper):
-        name = self.gains[0]
-        v, r = self.values[0], self.true_rate
-        s = self.guideline[0]
-        miss = self.guideline_misses()
-        first = True
-        for a, b in _runs(miss):
-            ax.axvspan(
-                v[a],
-                v[b + 1],
-                color="tab:red",
-                alpha=0.12,
-                lw=0,
-                label="guideline misses: rate falls as " + name + (" rises" if s > 0 else " falls") if first else None,
-            )
-            first = False
-        if joints:
-            jv = _joint_of(self.space, name)
-            for j in range(self.joint_rates.shape[-1]):
-                jr = self.joint_rates[:, j]
-                if np.any(np.isfinite(jr)):
-                    ax.plot(
-                        v, jr, lw=1.4 if j == jv else 0.8, ls="--", color=f"C{j}", label=f"joint {j + 1} slowest mode"
-                    )
-            if jv is not None and np.any(np.isfinite(self.joint_rates[:, jv])):
-                real = self.joint_real[:, jv]
-                if real.any() and not real.all() and not real[0]:
-                    c = int(np.argmax(real))
-                    ax.axvline(v[c], color=f"C{jv}", lw=0.8, ls="-.")
-                    ax.annotate(
-                        f"joint {jv + 1}: overdamped beyond",
-                        (v[c], 0.97),
-                        xycoords=("data", "axes fraction"),
-                        fontsize=7,
-                        color=f"C{jv}",
-                        ha="left",
-                        va="top",
-                        xytext=(3, 0),
-                        textcoords="offset points",
-                    )
-        ax.plot(v, r, color="k", lw=2.0, label="true local rate (-max Re lambda)")
-        c = self.cert["certified"]
-        if np.any(self.cert_mask & np.isfinite(c)):
-            ax.plot(
-                v[self.cert_mask],
-                c[self.cert_mask],
-                "o",
-                color="tab:red",
-                ms=6,
-                mfc="none",
-                mew=1.6,
-                label="certified rate (optimized S)",
-            )
-        base = self.base.get(name)
-        if base is not None and v.min() <= base <= v.max():
-            ax.axvline(base, color="0.4", lw=0.8, ls=":", label=f"design point {name} = {base:.4g}")
-        ax.set_xlabel(name)
-        ax.set_ylabel("rate [1/s]")
-        ax.set_ylim(bottom=0)
-        ax.grid(True, alpha=0.3)
-        if paper and np.any(self.cert_mask & np.isfinite(self.cert["paper"])):
-            ax2 = ax.twinx()
-            pm = self.cert_mask & np.isfinite(self.cert["paper"])
-            ax2.plot(
-                v[pm], self.cert["paper"][pm], "x", color="0.45", ms=6, label="paper (13) as printed (not a bound)"
-            )
-            ax2.set_ylabel("paper (13) as printed [1/s]", color="0.45")
-            ax2.tick_params(axis="y", colors="0.45")
-            ax2.ticklabel_format(axis="y", useOffset=False)
-            ax2.set_ylim(0, 1.25 * float(np.nanmax(self.cert["paper"][pm])) or 1.0)
-            h2, l2 = ax2.get_legend_handles_labels()
-        else:
-            h2, l2 = [], []
-        h1, l1 = ax.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, frameon=False)
-        word = {1: f"raise {name} => faster", -1: f"lower {name} => faster", 0: "no direction stated"}[s]
-        ax.annotate(
-            "",
-            xy=(0.97 if s >= 0 else 0.03, 1.03),
-            xytext=(0.03 if s >= 0 else 0.97, 1.03),
-            xycoords="axes fraction",
-            arrowprops=dict(arrowstyle="->", color="tab:blue", lw=1.5)
-            if s
-            else dict(arrowstyle="-", color="0.6", lw=1.0),
-        )
-        ax.set_title(f"{self.space.system.name}: rate vs {name}   (guideline, Sec. 4: {word})", fontsize=9, pad=14)
-
-    def _plot2(self, ax):
-        import matplotlib.pyplot as plt
-
-        (n0, n1), (v0, v1) = self.gains, self.values
-        r = self.true_rate
-        pc = ax.pcolormesh(v1, v0, r, shading="auto", cmap="viridis")
-        cb = plt.colorbar(pc, ax=ax)
-        cb.set_label("true local rate [1/s]")
-        if np.all(np.isfinite(r)) and np.nanmax(r) > np.nanmin(r):
-            cs = ax.contour(v1, v0, r, levels=8, colors="w", linewidths=0.6)
-            ax.clabel(cs, fontsize=6, fmt="%.3g")
-        miss = self.guideline_misses()
-        if miss.any() and not miss.all():
-            ax.contourf(v1, v0, miss.astype(float), levels=[0.5, 1.5], colors="none", hatches=["//"])
-            ax.contour(v1, v0, miss.astype(float), levels=[0.5], colors="tab:red", linewidths=1.2)
-        elif miss.all():
-            ax.text(
-                0.5,
-                0.02,
-                "guideline misses everywhere on this grid",
-                transform=ax.transAxes,
-                ha="center",
-                color="tab:red",
-                fontsize=8,
-            )
-        cm = self.cert_mask & np.isfinite(self.cert["certified"])
-        if cm.any():
-            I, J = np.nonzero(cm)
-            ax.plot(v1[J], v0[I], "o", ms=3, color="w")
-            for i, j in zip(I, J):
-                ax.annotate(
-                    f"{self.cert['certified'][i, j]:.3g}",
-                    (v1[j], v0[i]),
-                    fontsize=6,
-                    color="w",
-                    xytext=(2, 2),
-                    textcoords="offset points",
-                )
-        b0, b1 = self.base.get(n0), self.base.get(n1)
-        if b0 is not None and b1 is not None:
-            ax.plot([b1], [b0], "*", color="tab:orange", ms=11, label="design point")
-        g = self.guideline
-        if any(g):
-            dx, dy = 0.14 * g[1], 0.14 * g[0]
-            cx, cy = 0.14, 0.84
-            ax.annotate(
-                "",
-                xy=(cx + dx / 2, cy + dy / 2),
-                xytext=(cx - dx / 2, cy - dy / 2),
-                xycoords="axes fraction",
-                textcoords="axes fraction",
-                arrowprops=dict(arrowstyle="-|>", color="w", lw=2.2),
-            )
-            ax.text(
-                cx,
-                cy - 0.13,
-                f"guideline (Sec. 4):\n{_dir_text(self.gains, g)} => faster",
-                transform=ax.transAxes,
-                ha="center",
-                va="top",
-                fontsize=7,
-                color="k",
-                bbox=dict(boxstyle="round", fc="w", ec="tab:red", alpha=0.85),
-            )
-        ax.set_xlabel(n1)
-        ax.set_ylabel(n0)
-        ax.set_title(
-            f"{self.space.system.name}: true local rate (hatched: the guideline's direction lowers it)", fontsize=9
-        )
-
-
-def _runs(mask):
-    """Contiguous runs ``(start, end)`` of True in a 1-D mask."""
-    out, start = [], None
-    for i, m in enumerate(list(mask) + [False]):
-        if m and start is None:
-            start = i
-        elif not m and start is not None:
-            out.append((start, i - 1))
-            start = None
-    return out
-
-
-def _joint_of(space, name):
-    if space.kind != "pid":
-        return None
-    i = space.index(name)
-    mat, a, b = space.layout[i]
-    return a if a == b else None
-
-
-def _dir_text(gains, signs):
-    return ", ".join(f"{'+' if s > 0 else '-' if s < 0 else '0'}{g}" for g, s in zip(gains, signs))
 
 
 def _fmt_base(base, skip, space):
@@ -534,7 +353,9 @@ def _subset(k, count):
     return np.unique(np.round(np.linspace(0, k - 1, count)).astype(int))
 
 
-def rate_map(model, gains, values, *, certify_points=9, certify_kw=None, seed=0, progress=False) -> RateMap:
+def rate_map(
+    model, gains, values, *, certify_points=9, certify_kw=None, seed=0, progress: ProgressArg = False
+) -> RateMap:
     r"""True local and certified rates over a grid of one or two gains (Section 4, ERRATA E10).
 
     Parameters
@@ -605,7 +426,7 @@ def rate_map(model, gains, values, *, certify_points=9, certify_kw=None, seed=0,
     Progress(progress, "tune")(f"true local rates at {len(T)} grid points")
     t1 = time.perf_counter()
     true = np.full(len(T), np.nan)
-    true[ok] = -lam[ok].real.max(axis=1)
+    true[ok] = -np.real(lam[ok]).max(axis=1)
     jr, jreal = _joint_rates(np.where(ok[:, None], lam, -np.inf + 0j), joint, n)
     jr[~ok] = np.nan
     # certificates on a subset
@@ -618,6 +439,7 @@ def rate_map(model, gains, values, *, certify_points=9, certify_kw=None, seed=0,
     todo = np.nonzero(cmask)[0]
     for c, k in enumerate(todo):
         key = tuple(int(i) for i in np.unravel_index(k, shape))
+        assert len(key) >= 1  # one index per varied gain (at least one)
         if not ok[k]:
             notes[key if len(key) > 1 else key[0]] = f"inadmissible gains: {why[k]}"
             continue

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from .._errors import CertificateError, PbcError
 from .._util._json import jsonable
-from .._util._progress import Progress
+from .._util._options import check_choice
+from .._util._progress import Progress, ProgressArg
 from ._gain_space import DEFAULT_BOUNDS, gain_space
 from ._program import (
     _box_corner_states,
@@ -115,7 +117,7 @@ def synthesize(
     simulate=True,
     max_iter=6,
     seed=0,
-    progress=False,
+    progress: ProgressArg = False,
 ) -> Synthesis:
     r"""Gains that reach a prescribed exponential rate at the least cost (Section 4, done with valid rates).
 
@@ -180,9 +182,70 @@ def synthesize(
     certificate, recomputed with the default settings, reaches ``alpha*``.
     """
     progress = Progress(progress, "tune")  # one clock for every message of this call
-    from .._certify._certify import certify
-
     t0 = time.perf_counter()
+    space = gain_space(model)
+    req = _request(space, rate, certified, structure, free, cost, bounds, x0, torque_limit, separation, simulate)
+    prob = _Problem(space, req, structure, cost, certify_kw, seed, progress)
+    timings = {}
+    result_th, cert, r_true, feasible, message, iters, sim, check = _iterate(prob, req, certified, max_iter, timings)
+    timings["design"] = time.perf_counter() - t0 - sum(timings.values())
+    best = {}
+    if not feasible:
+        ts = time.perf_counter()
+        result_th, cert, r_true, best, message = _best_reachable(prob, req, certified, result_th, cert, message)
+        timings["best_reachable"] = time.perf_counter() - ts
+    else:
+        c = cert.rate if cert is not None else float("nan")
+        message = (
+            f"the {'certified' if certified else 'true local'} rate "
+            f"{(c if certified else r_true):.6g} 1/s reaches the target {req.alpha:.6g} 1/s"
+        )
+    cl = space.closed_loop(result_th)
+    if simulate:
+        ts = time.perf_counter()
+        sim, check = _simulation_check(space, result_th, cl, req.X0, cert, req.alpha, req.torque_limit)
+        timings["simulation"] = timings.get("simulation", 0.0) + time.perf_counter() - ts
+    timings["total"] = time.perf_counter() - t0
+    return Synthesis(
+        target_rate=req.alpha,
+        mode="certified" if certified else "local",
+        feasible=bool(feasible),
+        message=message,
+        space=space,
+        theta=np.asarray(result_th),
+        closed_loop=cl,
+        true_local_rate=float(r_true),
+        certified_rate=float(cert.rate) if cert is not None else float("nan"),
+        certificate=cert,
+        cost=prob.cost_of(result_th),
+        cost_name=cost if isinstance(cost, str) else "user",
+        structure=structure,
+        free=req.free,
+        bounds={k: req.bounds[k] for k in req.bounds},
+        separation=req.eta,
+        method=prob.method,
+        best_reachable=best,
+        simulation=sim,
+        check=check,
+        iterations=iters,
+        timings=timings,
+    )
+
+
+@dataclass
+class _Request:
+    """A validated synthesis request."""
+
+    alpha: float
+    free: tuple
+    bounds: dict
+    X0: np.ndarray | None
+    torque_limit: np.ndarray | None
+    eta: float
+
+
+def _request(space, rate, certified, structure, free, cost, bounds, x0, torque_limit, separation, simulate):
+    """Check every argument of `synthesize` and return a `_Request` (`PbcError` naming the input otherwise)."""
     try:
         alpha = float(rate)
     except (TypeError, ValueError) as exc:
@@ -192,12 +255,9 @@ def synthesize(
             f"the target rate must be positive and finite (in 1/s); got {rate!r}. An exponential rate "
             "alpha > 0 means ||x(t) - x*|| <= c ||x0 - x*|| exp(-alpha t)."
         )
-    if structure not in ("diagonal", "full"):
-        raise PbcError(f"structure must be 'diagonal' or 'full'; got {structure!r}.")
-    if not (cost in ("size", "trace", "torque") or callable(cost)):
-        raise PbcError(f"cost must be 'size', 'trace', 'torque' or a callable; got {cost!r}.")
-    space = gain_space(model)
-    mode = "certified" if certified else "local"
+    check_choice(structure, ("diagonal", "full"), "structure")
+    if not callable(cost):
+        check_choice(cost, ("size", "trace", "torque"), "cost", hint="cost may also be a callable of the gains.")
     if free is None:
         free = ("kp", "ki") if space.kind == "pid" else ("kv", "potential")
     free = (free,) if isinstance(free, str) else tuple(free)
@@ -225,12 +285,11 @@ def synthesize(
             raise PbcError(f"bounds[{k!r}]: the lower bound must be >= 0 (positive semidefinite gains).")
     if bnds["ki"][0] <= 0:
         raise PbcError("bounds['ki']: the lower bound must be > 0 (K_I positive definite).")
+    X0 = None
     if cost == "torque" or torque_limit is not None or simulate:
         X0 = _box_corner_states(space) if x0 is None else np.atleast_2d(np.asarray(x0, dtype=float))
         if X0.shape[1] != 2 * space.system.n:
             raise PbcError(f"x0 must have 2n = {2 * space.system.n} columns (q, p); got shape {X0.shape}.")
-    else:
-        X0 = None
     if torque_limit is not None:
         tl = np.broadcast_to(np.asarray(torque_limit, dtype=float), (space.system.m,))
         if not np.all(tl > 0):
@@ -239,61 +298,89 @@ def synthesize(
     eta = (0.2 if certified else 1e-3) if separation is None else float(separation)
     if eta < 0:
         raise PbcError(f"separation must be >= 0; got {separation!r}.")
-    use_sdp = space.kind == "pid" and space.system.m == space.system.n
-    method = "sdp (shifted-energy LMIs)" if use_sdp else "search (COBYQA on the true local rate)"
-    fkw = {"empirical": False}
-    fkw.update(certify_kw or {})
-    fkw.setdefault("seed", seed)
-    idx, th_ref = _free_entries(space, free, structure)
-    if use_sdp:
-        prog = _PIDProgram(space, structure, free, bnds, cost, X0, torque_limit)
-    else:
-        prog = None
-        lo = np.array(
-            [bnds.get(space.names[t], bnds[space.kinds[t] if space.kinds[t] in bnds else "shape"])[0] for t in idx]
+    return _Request(alpha, free, bnds, X0, torque_limit, eta)
+
+
+class _Problem:
+    """The design step of a synthesis: the SDP for fully actuated PID-PBC, a local search otherwise."""
+
+    def __init__(self, space, req, structure, cost, certify_kw, seed, progress):
+        self.space, self.req, self.cost, self.progress = space, req, cost, progress
+        self.use_sdp = space.kind == "pid" and space.system.m == space.system.n
+        self.method = "sdp (shifted-energy LMIs)" if self.use_sdp else "search (COBYQA on the true local rate)"
+        self.certify_kw = {"empirical": False, **(certify_kw or {})}
+        self.certify_kw.setdefault("seed", seed)
+        self.idx, self.th_ref = _free_entries(space, req.free, structure)
+        bnds = req.bounds
+        self.prog = (
+            _PIDProgram(space, structure, req.free, bnds, cost, req.X0, req.torque_limit) if self.use_sdp else None
         )
-        hi = np.array(
-            [bnds.get(space.names[t], bnds[space.kinds[t] if space.kinds[t] in bnds else "shape"])[1] for t in idx]
-        )
+        if not self.use_sdp:
+            kinds = space.kinds
+            pick = [bnds.get(space.names[t], bnds[kinds[t] if kinds[t] in bnds else "shape"]) for t in self.idx]
+            self.lo, self.hi = np.array([b[0] for b in pick]), np.array([b[1] for b in pick])
+        #: per-input scaling of the torque bound, tightened when a simulated peak exceeds the limit
+        self.tscale = None if req.torque_limit is None else np.ones(space.system.m)
 
-    def cost_of(th):
-        return _cost_value(space, th, cost, free, idx, X0)
+    def cost_of(self, th):
+        return _cost_value(self.space, th, self.cost, self.req.free, self.idx, self.req.X0)
 
-    tscale = None if torque_limit is None else np.ones(space.system.m)
-
-    def design(a, e):
-        if use_sdp:
-            return prog.solve(a, e, tscale)
+    def design(self, a, e):
+        """Gains of least cost with design rate ``a`` and pole separation ``e``, or None."""
+        if self.use_sdp:
+            assert self.prog is not None  # built whenever use_sdp
+            return self.prog.solve(a, e, self.tscale)
         tf = None
-        if torque_limit is not None:
-            tf = lambda th: float(np.max(np.abs(space.controls(th, X0)) / (tscale * torque_limit)) - 1.0)  # noqa
-        sol, _, _ = _search_design(space, idx, th_ref, lo, hi, a, cost_of, tf, progress)
+        if self.req.torque_limit is not None:
+            space, X0, lim = self.space, self.req.X0, self.tscale * self.req.torque_limit
+
+            def torque_excess(th):
+                return float(np.max(np.abs(space.controls(th, X0)) / lim) - 1.0)
+
+            tf = torque_excess
+
+        sol, _, _ = _search_design(
+            self.space, self.idx, self.th_ref, self.lo, self.hi, a, self.cost_of, tf, self.progress
+        )
         return sol
 
+    def certify(self, th):
+        """``(certificate or None, rate or NaN, error message or None)`` of the closed loop at ``th``."""
+        from .._certify._certify import certify
+
+        try:
+            cert = certify(self.space.closed_loop(th), **self.certify_kw)
+            return cert, float(cert.rate), None
+        except CertificateError as exc:
+            return None, float("nan"), str(exc)
+
+
+def _iterate(prob, req, certified, max_iter, timings):
+    """Raise the design rate until the candidate's true (or certified) rate reaches the target."""
+    space, alpha = prob.space, req.alpha
     iters = []
-    timings = {}
     alpha_t = alpha * (1 + (1e-3 if certified else 1e-5))
     result_th, cert, r_true, sim, check = None, None, float("nan"), None, {}
     feasible = False
     message = ""
     for it in range(max_iter):
-        th = design(alpha_t, eta)
+        th = prob.design(alpha_t, req.eta)
         if th is None:
             break
         cl = space.closed_loop(th)
         r_true = space.rate(th)  # = local_rate(cl): the same Jacobian, from the program compiled for the structure
-        entry = {"design_rate": alpha_t, "true_local_rate": r_true, "cost": cost_of(th)}
-        Progress(progress, "tune")(
+        entry = {"design_rate": alpha_t, "true_local_rate": r_true, "cost": prob.cost_of(th)}
+        prob.progress(
             f"candidate {it + 1}: design rate {alpha_t:.6g}, true local rate {r_true:.6g}, cost {entry['cost']:.6g}"
         )
-        if torque_limit is not None:
+        if req.torque_limit is not None:
             ts = time.perf_counter()
-            sim, check = _simulation_check(space, th, cl, X0, None, alpha, torque_limit)
+            sim, check = _simulation_check(space, th, cl, req.X0, None, alpha, req.torque_limit)
             timings["simulation"] = timings.get("simulation", 0.0) + time.perf_counter() - ts
             peak = np.asarray(check["peak_torque"])
             entry["peak_torque"] = peak.tolist()
-            if np.any(peak > torque_limit * (1 + 1e-9)):
-                tscale = tscale * np.minimum(1.0, torque_limit / peak * 0.995)
+            if np.any(peak > req.torque_limit * (1 + 1e-9)):
+                prob.tscale = prob.tscale * np.minimum(1.0, req.torque_limit / peak * 0.995)
                 entry["note"] = "simulated peak torque over the limit: initial-torque bound tightened"
                 iters.append(entry)
                 continue
@@ -302,16 +389,13 @@ def synthesize(
             iters.append(entry)
             continue
         ts = time.perf_counter()
-        try:
-            cert = certify(cl, **fkw)
-            c = float(cert.rate)
-        except CertificateError as exc:
-            cert, c = None, float("nan")
-            entry["certificate_error"] = str(exc)
+        cert, c, err = prob.certify(th)
+        if err is not None:
+            entry["certificate_error"] = err
         timings["certify"] = timings.get("certify", 0.0) + time.perf_counter() - ts
         entry["certified_rate"] = c
         iters.append(entry)
-        Progress(progress, "tune")(f"candidate {it + 1}: certified rate {c:.6g} 1/s")
+        prob.progress(f"candidate {it + 1}: certified rate {c:.6g} 1/s")
         result_th = th
         if not certified:
             feasible = r_true >= alpha * (1 - 1e-12)
@@ -324,102 +408,66 @@ def synthesize(
             alpha_t *= 1.05
             continue
         alpha_t = max(alpha_t * 1.0005, alpha_t * (alpha / c) * (1 + 2e-4))
-    timings["design"] = time.perf_counter() - t0 - sum(timings.values())
-    best = {}
-    if not feasible:
-        # --- best reachable within the bounds
-        ts = time.perf_counter()
-        cands = []
-        if use_sdp:
-            # the fastest designs within the bounds: critically damped (the best true local rate of the LMIs),
-            # and, for a certified target, also with the pole separation (often certified better)
-            _, th_true = _bisect_max(lambda a: design(a, min(eta, 1e-3)), alpha * 1e-6, alpha_t)
-            if th_true is not None:
-                cands.append(th_true)
-            if certified and eta > 1e-3:
-                _, th_sep = _bisect_max(lambda a: design(a, eta), alpha * 1e-6, alpha_t)
-                if th_sep is not None:
-                    cands.append(th_sep)
-        else:
-            # maximize the true local rate from the design point (a local search)
-            th_true = _search_design(space, idx, th_ref, lo, hi, np.inf, cost_of, None, progress)[1]
+    prob.alpha_reached = alpha_t
+    return result_th, cert, r_true, feasible, message, iters, sim, check
+
+
+def _best_reachable(prob, req, certified, result_th, cert, message):
+    """The best design within the bounds when the target is infeasible, and the message that says so."""
+    space, alpha, eta, bnds = prob.space, req.alpha, req.eta, req.bounds
+    cands = []
+    th_true = None
+    if prob.use_sdp:
+        # the fastest designs within the bounds: critically damped (the best true local rate of the LMIs),
+        # and, for a certified target, also with the pole separation (often certified better)
+        _, th_true = _bisect_max(lambda a: prob.design(a, min(eta, 1e-3)), alpha * 1e-6, prob.alpha_reached)
+        if th_true is not None:
             cands.append(th_true)
-        if not cands:
-            message = (
-                f"no admissible gains within the bounds {bnds} satisfy the constraints at any positive rate"
-                + (f" with peak torque <= {torque_limit.tolist()}" if torque_limit is not None else "")
-                + ". Relax the torque limit or the bounds."
-            )
-            raise PbcError(message)
-        r_best_true = max(space.rate(t) for t in cands)
-        scored = []
-        for t in cands:
-            try:
-                cb = certify(space.closed_loop(t), **fkw)
-                scored.append((float(cb.rate), t, cb))
-            except CertificateError:
-                scored.append((float("nan"), t, None))
-        if result_th is not None and cert is not None and np.isfinite(cert.rate):
-            scored.append((float(cert.rate), result_th, cert))
-        if certified:
-            c_best, th_des, cert_b = max(scored, key=lambda z: z[0] if np.isfinite(z[0]) else -np.inf)
-        else:
-            c_best, th_des, cert_b = max(scored, key=lambda z: space.rate(z[1]))
-        r_des = space.rate(th_des)
-        result_th, cert, r_true = th_des, cert_b, r_des
-        best = {
-            "true_local_rate": float(max(r_best_true, r_des)),
-            "certified_rate": c_best,
-            "gains_true": jsonable(space.matrices(th_true)) if th_true is not None else None,
-            "gains_certified": jsonable(space.matrices(th_des)),
-        }
-        timings["best_reachable"] = time.perf_counter() - ts
-        what = "certified" if certified else "true local"
-        lim = "" if torque_limit is None else f" and peak torque <= {np.round(torque_limit, 6).tolist()}"
-        br = (
-            f"the best reachable true local rate is {best['true_local_rate']:.6g} 1/s"
-            + (" (by the sufficient shifted-energy LMIs)" if use_sdp else " (best found by a local search)")
-            + (f" and the best certified rate {c_best:.6g} 1/s" if certified else "")
-        )
-        message = (
-            f"INFEASIBLE: the target {what} rate {alpha:.6g} 1/s cannot be reached with gains within the "
-            f"bounds {{{', '.join(f'{k}: {bnds[k]}' for k in free if k in bnds)}}}{lim}: {br}. Remedy: "
-            "raise the upper bounds of the gains, relax the torque limit, or lower the target."
-            + (" " + message if message else "")
-        )
+        if certified and eta > 1e-3:
+            _, th_sep = _bisect_max(lambda a: prob.design(a, eta), alpha * 1e-6, prob.alpha_reached)
+            if th_sep is not None:
+                cands.append(th_sep)
     else:
-        c = cert.rate if cert is not None else float("nan")
-        message = (
-            f"the {'certified' if certified else 'true local'} rate "
-            f"{(c if certified else r_true):.6g} 1/s reaches the target {alpha:.6g} 1/s"
+        # maximize the true local rate from the design point (a local search)
+        th_true = _search_design(
+            space, prob.idx, prob.th_ref, prob.lo, prob.hi, np.inf, prob.cost_of, None, prob.progress
+        )[1]
+        cands.append(th_true)
+    if not cands:
+        raise PbcError(
+            f"no admissible gains within the bounds {bnds} satisfy the constraints at any positive rate"
+            + (f" with peak torque <= {req.torque_limit.tolist()}" if req.torque_limit is not None else "")
+            + ". Relax the torque limit or the bounds."
         )
-    cl = space.closed_loop(result_th)
-    if simulate:
-        ts = time.perf_counter()
-        sim, check = _simulation_check(space, result_th, cl, X0, cert, alpha, torque_limit)
-        timings["simulation"] = timings.get("simulation", 0.0) + time.perf_counter() - ts
-    timings["total"] = time.perf_counter() - t0
-    return Synthesis(
-        target_rate=alpha,
-        mode=mode,
-        feasible=bool(feasible),
-        message=message,
-        space=space,
-        theta=np.asarray(result_th),
-        closed_loop=cl,
-        true_local_rate=float(r_true),
-        certified_rate=float(cert.rate) if cert is not None else float("nan"),
-        certificate=cert,
-        cost=cost_of(result_th),
-        cost_name=cost if isinstance(cost, str) else "user",
-        structure=structure,
-        free=free,
-        bounds={k: bnds[k] for k in bnds},
-        separation=eta,
-        method=method,
-        best_reachable=best,
-        simulation=sim,
-        check=check,
-        iterations=iters,
-        timings=timings,
+    r_best_true = max(space.rate(t) for t in cands)
+    scored = []
+    for t in cands:
+        cb, rb, _ = prob.certify(t)
+        scored.append((rb, t, cb))
+    if result_th is not None and cert is not None and np.isfinite(cert.rate):
+        scored.append((float(cert.rate), result_th, cert))
+    if certified:
+        c_best, th_des, cert_b = max(scored, key=lambda z: z[0] if np.isfinite(z[0]) else -np.inf)
+    else:
+        c_best, th_des, cert_b = max(scored, key=lambda z: space.rate(z[1]))
+    r_des = space.rate(th_des)
+    best = {
+        "true_local_rate": float(max(r_best_true, r_des)),
+        "certified_rate": c_best,
+        "gains_true": jsonable(space.matrices(th_true)) if th_true is not None else None,
+        "gains_certified": jsonable(space.matrices(th_des)),
+    }
+    what = "certified" if certified else "true local"
+    lim = "" if req.torque_limit is None else f" and peak torque <= {np.round(req.torque_limit, 6).tolist()}"
+    br = (
+        f"the best reachable true local rate is {best['true_local_rate']:.6g} 1/s"
+        + (" (by the sufficient shifted-energy LMIs)" if prob.use_sdp else " (best found by a local search)")
+        + (f" and the best certified rate {c_best:.6g} 1/s" if certified else "")
     )
+    message = (
+        f"INFEASIBLE: the target {what} rate {alpha:.6g} 1/s cannot be reached with gains within the "
+        f"bounds {{{', '.join(f'{k}: {bnds[k]}' for k in req.free if k in bnds)}}}{lim}: {br}. Remedy: "
+        "raise the upper bounds of the gains, relax the torque limit, or lower the target."
+        + (" " + message if message else "")
+    )
+    return th_des, cert_b, r_des, best, message

@@ -10,7 +10,7 @@ import numpy as np
 from .._errors import CertificateError, GainError, MatchingError
 from .._loop._spectra import _slow_mode_derivative
 from .._util._json import jsonable
-from .._util._progress import Progress
+from .._util._progress import Progress, ProgressArg
 from ._certified import _certify_point
 from ._gain_space import GainSpace, gain_space
 
@@ -154,7 +154,7 @@ def sensitivities(
     cert_rel_step=0.02,
     certify_kw=None,
     seed=0,
-    progress=False,
+    progress: ProgressArg = False,
 ) -> Sensitivities:
     r"""Derivatives of the rate with respect to each gain at a design point.
 

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from .._errors import PbcError
+from .._util._io import atomic_write_text
 from .._util._json import jsonable
 from ._gain_space import GainSpace
 
@@ -139,6 +140,7 @@ class Synthesis:
                 "seed": int(c.samples.seed),
             }
         if self.space.kind == "pid":
+            assert self.space.q_star is not None  # a PID-PBC gain space always has q*
             d["q_star"] = self.space.q_star.tolist()
             d["law"] = "(35)" if self.space.gravity_compensation else "(21)"
         return jsonable(d)
@@ -147,8 +149,7 @@ class Synthesis:
         """JSON text of `to_dict` (written to ``path`` if given)."""
         text = json.dumps(self.to_dict(), indent=2)
         if path is not None:
-            with open(path, "w") as fh:
-                fh.write(text + "\n")
+            atomic_write_text(path, text + "\n")
         return text
 
     def summary(self) -> str:
@@ -315,6 +316,7 @@ def _simulation_check(space, theta, cl, x0, cert, target, torque_limit):
         check["torque_limit"] = np.broadcast_to(np.asarray(torque_limit, float), peak.shape).tolist()
         check["torque_ok"] = bool(np.all(peak <= np.asarray(check["torque_limit"]) * (1 + 1e-9)))
     if inside:
+        assert cert is not None and env_x0 is not None  # set together with inside > 0
         ok = True
         for k in range(len(x0), len(X)):
             bound = cert.envelope(sim.t, X[k])

@@ -204,6 +204,7 @@ def sym_eig_min(A):
         r = (ae[i - 1] if i > 0 else 0.0) + (ae[i] if i < n - 1 else 0.0)
         lo = d[i] - r if lo is None else jnp.minimum(lo, d[i] - r)
         hi = d[i] if hi is None else jnp.minimum(hi, d[i])
+    assert lo is not None and hi is not None  # n >= 2: the loop ran
     big = e2[0]
     for x in e2[1:]:
         big = jnp.maximum(big, x)
