@@ -62,6 +62,12 @@ def rate_table(cert) -> str:
             status = "not computed" if (not note or "not computed" in note) else "no certificate"
             why = "--no-optimize" if note == "not computed" and rc.name == "optimized" else note
             rows.append((labels[rc.name], float("nan"), status, why if why != "not computed" else ""))
+    proof = getattr(cert, "proof", None)
+    if np.isfinite(getattr(cert, "proven_rate", float("nan"))):
+        rows.append(("proven (rigorous, arb)", cert.proven_rate, "proven", ""))
+    else:
+        status = "not computed" if proof is None else str(proof.get("status", "not proven"))
+        rows.append(("proven (rigorous, arb)", float("nan"), status, "--prove" if proof is None else ""))
     summary = cert.summary().splitlines()
     tail = next((i for i, line in enumerate(summary) if line.startswith("beta_min")), len(summary))
     lines = summary[:2] + [f"{'rate':38s} {'1/s':>12s} {'% of true':>10s}  status"]
@@ -93,6 +99,8 @@ def cmd_certify(args):
         empirical=not args.no_simulate,
         seed=args.seed,
         progress=not args.json and not args.quiet,
+        prove=args.prove,
+        prove_budget_s=args.prove_budget,
     )
     if args.json:
         print(json.dumps({**cert.to_dict(), "joint_names": joint_names(cl.system)}, indent=2))
@@ -209,6 +217,19 @@ def build_parser():
     c.add_argument("--no-optimize", action="store_true", help="skip the optimized certificate")
     c.add_argument("--no-simulate", action="store_true", help="skip the empirical rate (simulation)")
     c.add_argument("--seed", type=seed_type(), default=0, help="sampling seed, >= 0 (default 0)")
+    c.add_argument(
+        "--prove",
+        action="store_true",
+        help="prove the rate on the whole certified set with rigorous (arb) arithmetic; adds proven_rate and "
+        "proof (off by default: minutes for 2-4 states on 2 cores)",
+    )
+    c.add_argument(
+        "--prove-budget",
+        dest="prove_budget",
+        type=positive_float("--prove-budget", "s"),
+        default=60.0,
+        help="wall-clock budget of the proof in seconds (default 60); past it the proof is 'inconclusive'",
+    )
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
     c.add_argument("--out", help="also write certificate.json and certificate.png to this folder")
