@@ -339,6 +339,7 @@ def _region_hessian(fam, fam_opt, Jc, region):
 
     def hess(rc):
         if rc.structure in ("constant", "ATK"):
+            assert H2 is not None  # such certificates with a finite rate come from fam_opt
             HH, HC = H2[0], H2[1]
             th = np.asarray(rc.theta, float).reshape(-1)
         else:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import Any, Optional, overload
 
 import equinox as eqx
 import jax
@@ -138,7 +139,11 @@ class _Fn:
         return hit
 
 
-def _half(region, n):
+@overload
+def _half(region: Box, n) -> np.ndarray: ...
+@overload
+def _half(region: object, n) -> Optional[np.ndarray]: ...
+def _half(region, n) -> Optional[np.ndarray]:
     return np.asarray(region.half_widths(n), float) if isinstance(region, Box) else None
 
 
@@ -234,7 +239,7 @@ def face_minimum(fn: _Fn, region, n, boundary_points, rng, HS, *, per_face=2, de
             if time.perf_counter() > deadline:
                 break
 
-            def fg(y):
+            def fg_ball(y):
                 ny = np.linalg.norm(y)
                 z = r * y / ny
                 v, J = fn.vj(z)
@@ -244,7 +249,7 @@ def face_minimum(fn: _Fn, region, n, boundary_points, rng, HS, *, per_face=2, de
                     return 1e300, np.zeros_like(y)
                 return float(v[0] / scale), g / scale
 
-            res = minimize(fg, z0 / r, jac=True, method="BFGS", options={"maxiter": 200, "gtol": 1e-12})
+            res = minimize(fg_ball, z0 / r, jac=True, method="BFGS", options={"maxiter": 200, "gtol": 1e-12})
             runs += 1
             z = r * res.x / np.linalg.norm(res.x)
             v = float(fn.batch(z[None])[0][0])
@@ -259,7 +264,8 @@ def _level_boundary_points(fn: _Fn, region, n, level, rng, count=512):
     from scipy.stats import qmc
 
     d = 2 * n
-    u = qmc.Sobol(d, scramble=True, seed=rng).random(count) * 2 - 1
+    # scipy's @_transition_to_rng wrapper still accepts ``seed=``; its signature (what pyright sees) names only ``rng``
+    u = qmc.Sobol(d, scramble=True, seed=rng).random(count) * 2 - 1  # pyright: ignore[reportCallIssue]
     if isinstance(region, Box):
         h = _half(region, n)
         u = u / np.max(np.abs(u), axis=1, keepdims=True)  # on the unit box's boundary
@@ -412,6 +418,7 @@ def _attack_rate(fn, region, n, level, rate, pool, rng, deadline, n_starts=8):
             break
         # search again around what was found (the rate reported must survive a second attack)
         h = _half(region, n) if isinstance(region, Box) else np.full(2 * n, region.radius)
+        assert best_z is not None  # improved: best_z = Z[i] above
         starts = np.vstack([best_z, best_z + rng.normal(scale=0.02, size=(3, 2 * n)) * h])
     return best_v, best_z, runs
 
@@ -499,7 +506,7 @@ def falsify_certificates(cf, fams, region, sample_sets, certificates, local_hess
         else:
             fam, th = fams[0], np.atleast_1d(np.asarray(rc.epsilon, float))
         fn = _Fn(fam, th, region)
-        info = {"claimed_rate": float(rc.rate), "claimed_level": float(rc.level)}
+        info: dict[str, Any] = {"claimed_rate": float(rc.rate), "claimed_level": float(rc.level)}
         # (1) the level: min S over the faces
         fmin, fz, fr = face_minimum(fn, region, n, Z[onb], rng, local_hessians(rc), deadline=deadline)
         info["face_min_S"] = float(fmin)

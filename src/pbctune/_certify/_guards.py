@@ -47,13 +47,13 @@ def check_certify_arguments(n_samples, n_boundary, n_verify, n_traj, seed, optim
         raise InputError(f"bisection_tol must be a number in (0, 1), e.g. 1e-3; got {bisection_tol!r}.")
 
 
-def finite_rows(d: Mapping[str, object], count: int) -> tuple[np.ndarray, dict]:
+def finite_rows(d: Mapping[str, object], count: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``(ok, bad_keys)``: per row whether every array of ``d`` is finite; the keys that are not, per row.
 
     Arrays whose first axis is not ``count`` long are skipped.
     """
     ok = np.ones(count, dtype=bool)
-    per_key: dict[str, np.ndarray] = {}
+    per_key = {}
     for key, v in d.items():
         a = np.asarray(v)
         if a.ndim == 0 or a.shape[0] != count or not np.issubdtype(a.dtype, np.number):

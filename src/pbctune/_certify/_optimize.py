@@ -68,7 +68,8 @@ class _RateLP:
             self.a + self.B @ self.theta >= self.tau,
             self.pa + self.PB @ self.theta >= pos_margin,
             0.5 * (Mdec + Mdec.T) >> 2 * self.tau * I,
-            0.5 * (HS + HS.T) >> 2 * pos_margin * I,
+            # HS is a cvxpy expression at runtime (ndarray + Expression defers to cvxpy); numpy's stubs say ndarray
+            0.5 * (HS + HS.T) >> 2 * pos_margin * I,  # pyright: ignore[reportOperatorIssue]
             cp.abs(self.theta) <= theta_bound,
             self.tau <= 1e6,
         ]

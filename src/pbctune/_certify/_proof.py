@@ -20,7 +20,7 @@ The functions proven are written here from the closed loop's own ``M_d^-1``,
 from __future__ import annotations
 
 import time
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -130,7 +130,8 @@ def _falsify(pr: BoxProver, alpha, level, seed=0, n=4096, faces=False):
 
     d, h = pr.d, pr.h
     rng = np.random.default_rng(seed)
-    u = qmc.Sobol(d, scramble=True, seed=rng).random(n) * 2 - 1
+    # scipy's @_transition_to_rng wrapper still accepts ``seed=``; its signature (what pyright sees) names only ``rng``
+    u = qmc.Sobol(d, scramble=True, seed=rng).random(n) * 2 - 1  # pyright: ignore[reportCallIssue]
     if faces:
         ax = rng.integers(0, d, size=n)
         u[np.arange(n), ax] = rng.choice([-1.0, 1.0], size=n)
@@ -184,6 +185,12 @@ def _witness_fn(pr, alpha, level, faces):
 # ----------------------------------------------------------------------------- the session: faces once, tree reused
 class _Session:
     """One ``(closed loop, S, region, c)``: the faces' proof and the decrease tree, reused across rates."""
+
+    # set by `_session` after construction
+    cl: Any
+    coords: str
+    cf: Any
+    gstar: float
 
     def __init__(self, pr: BoxProver, level: float, k1_floor: float, max_boxes: int, seed: int):
         self.pr, self.level, self.k1_floor, self.max_boxes, self.seed = pr, float(level), k1_floor, max_boxes, seed
@@ -495,6 +502,8 @@ def prove_rate(
     for _ in range(6):  # the claimed level leaves the region: prove on the largest sublevel set the faces allow
         if st != "refuted" or not adjust_level:
             break
+        assert w is not None  # a refuted faces proof carries its witness
+        assert level is not None  # _session has taken float(level)
         new_level = float(w["S"]) * (1 - 1e-6)
         level_note = level_note or {"claimed_level": float(level), "face_witness": _to_state(sess, w["z"])}
         sess = _session(closed_loop, lyapunov, region, new_level, k1_floor, max_boxes, seed)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any, Optional, cast
 
 import jax.numpy as jnp
 import numpy as np
@@ -178,7 +178,7 @@ class Certificate:
         d = pointwise(region_terms, self.families, xc)
         if rc.structure in ("constant", "ATK"):
             return d["H"] + d["C_opt"] @ np.asarray(rc.theta).reshape(-1)
-        return d["H"] + d["C"] @ np.atleast_1d(rc.epsilon)
+        return d["H"] + d["C"] @ np.atleast_1d(np.asarray(rc.epsilon))
 
     def contains(self, x_orig, which=None):
         """Whether original states ``(k, 2n)`` lie in the certified sublevel set ``{S <= c}`` (and the region)."""
@@ -190,7 +190,8 @@ class Certificate:
         """``sqrt(S(x0)/k1) exp(-alpha t)``: the certified bound on ``||x(t) - x*||`` from ``x0``."""
         rc = self.best if which is None else getattr(self, which)
         s0 = float(self.S(np.atleast_2d(x0), which)[0])
-        return np.sqrt(s0 / rc.k1) * np.exp(-rc.rate * np.asarray(t))
+        # k1 is None only for a certificate without an envelope (then this raises TypeError, as it always has)
+        return np.sqrt(s0 / cast(float, rc.k1)) * np.exp(-rc.rate * np.asarray(t))
 
     # ----------------------------------------------------------- reports
     def to_dict(self) -> dict:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -102,7 +103,7 @@ def _entries(cert, sim):
 def reproduce(
     out_dir="pbctune-out",
     *,
-    inertia=None,
+    inertia: Optional[Sequence[float]] = None,
     q0=None,
     t_final=None,
     n_samples=4096,

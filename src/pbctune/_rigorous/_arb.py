@@ -15,7 +15,7 @@ and its shortest decimal repr (see `pbctune._rigorous._interval.decimal_enclosur
 from __future__ import annotations
 
 import contextlib
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -82,6 +82,23 @@ class _ObjectBackend:
     """Shared structure of the scalar-enclosure backends (numpy object arrays)."""
 
     name = "object"
+
+    # provided by each subclass (declared here for the type checker only; no runtime attributes)
+    _scalar_const: Callable[[float], Any]
+    _exact: Callable[[float], Any]
+    _lo: Callable[[Any], float]
+    _hi: Callable[[Any], float]
+    _from: Callable[[float, float], Any]
+    _contains_zero: Callable[[Any], bool]
+    _maybe_negative: Callable[[Any], bool]
+    _maybe_nonpositive: Callable[[Any], bool]
+    _sqrt: Callable[[Any], Any]
+    _log: Callable[[Any], Any]
+    _exp: Callable[[Any], Any]
+    _sin: Callable[[Any], Any]
+    _cos: Callable[[Any], Any]
+    _tanh: Callable[[Any], Any]
+    _abs: Callable[[Any], Any]
 
     def __init__(self, batch: int):
         self.batch = int(batch)
@@ -309,7 +326,8 @@ class MpmathIVBackend(_ObjectBackend):
         super().__init__(batch)
         import mpmath
 
-        self._iv = mpmath.iv
+        # mpmath's bundled stubs mistype the iv context (its mpf takes [lo, hi], it has log, ...): keep it untyped
+        self._iv: Any = mpmath.iv
 
     def _scalar_const(self, f):
         f = float(f)

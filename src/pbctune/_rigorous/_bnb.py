@@ -68,6 +68,12 @@ class BoxProver:
         most ``near_factor`` times its width.
     """
 
+    # methods defined as module functions below and attached to the class after it (`_grow`, ...)
+    grow: Callable[..., tuple]
+    _split_dims: Callable[..., np.ndarray]
+    root: Callable[..., _Tree]
+    check_point: Callable[..., Optional[dict]]
+
     def __init__(self, S: Callable, Sd: Callable, theta, half_widths, *, near_factor: float = 1.0):
         import jax
         import jax.numpy as jnp
@@ -381,6 +387,7 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
             parts.append(_Tree(lo2[sl], hi2[sl], d2[sl], self.enclose(lo2[sl], hi2[sl], near)))
             examined += len(lo2[sl])
         tree = _Tree.join(parts)
+        assert tree is not None  # parts holds the (non-empty) children of the failing boxes
 
 
 def _split_dims(self, fail, alpha, faces):

@@ -20,7 +20,7 @@ A primitive without a rule raises `UnsupportedPrimitiveError`, naming it.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
 
@@ -254,8 +254,8 @@ def _pad(ctx, eqn, ins):
         b = max(a.shape[0], p.shape[0])
         out = np.empty((b,) + out_shape, dtype=a.dtype)
         out[...] = p.reshape((p.shape[0],) + (1,) * nd)
-        src = [slice(None)]
-        dst = [slice(None)]
+        src: list[Any] = [slice(None)]  # the batch axis, then index arrays
+        dst: list[Any] = [slice(None)]
         for k, (lo, hi, interior) in enumerate(cfg):
             n_in = a.shape[1 + k]
             pos = lo + np.arange(n_in) * (interior + 1)  # output position of each input element
@@ -562,7 +562,7 @@ def _run(ctx, jaxpr, consts, args, wanted=None):
     return [_read(env, v) for v in outvars]
 
 
-def evaluate(closed_jaxpr, backend, args: Sequence[Any], outputs: Sequence[int] = None) -> list:
+def evaluate(closed_jaxpr, backend, args: Sequence[Any], outputs: Optional[Sequence[int]] = None) -> list:
     """Enclosures of the outputs of ``closed_jaxpr`` for inputs enclosed by ``args``.
 
     Parameters

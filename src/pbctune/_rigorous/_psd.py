@@ -16,6 +16,8 @@ fast, vectorized screen that proposes ``s``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 __all__ = ["eig_lower_interval", "psd_interval", "eig_lower_arb", "psd_arb", "eig_upper_interval"]
@@ -81,7 +83,7 @@ def psd_interval(lo, hi, shift=0.0):
 def _arb_cholesky_positive(Mx):
     """Whether the arb matrix (list of lists) is certainly positive definite: a Cholesky with certain pivots."""
     d = len(Mx)
-    L = [[None] * d for _ in range(d)]
+    L: list[list[Any]] = [[None] * d for _ in range(d)]  # arb entries, each set before it is read
     for j in range(d):
         s = Mx[j][j]
         for k in range(j):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, overload
+from typing import Any, Sequence, Union, overload
 
 import numpy as np
 
@@ -133,7 +133,7 @@ def _load_list(t: str, what: str, expected: str, error: type) -> Any:
 @overload
 def parse_vector(text: None, n: int, what: str) -> None: ...
 @overload
-def parse_vector(text: object, n: int, what: str) -> list[float]: ...
+def parse_vector(text: Union[str, float, Sequence[Any], np.ndarray], n: int, what: str) -> list[float]: ...
 def parse_vector(text, n, what):
     """``"1,2,3"`` or a JSON list -> list of ``n`` finite floats (None passes through)."""
     if text is None:
