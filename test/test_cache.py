@@ -41,6 +41,7 @@ def _run(env_value, tmp_path):
     return r.stdout, r.stderr
 
 
+@pytest.mark.slow  # compiles a new model (or a subprocess): over a minute on 2 cores
 def test_warm_start_from_the_default_folder_without_alarming_messages(tmp_path):
     """Unset PBCTUNE_CACHE_DIR: the platform's user cache dir; the second process reloads without XLA's false alarm."""
     out1, err1 = _run(None, tmp_path)

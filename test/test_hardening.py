@@ -431,3 +431,18 @@ def test_certify_pendulum_writes_atomically_then_refuses_to_replace(tmp_path):
 def test_errors_are_pbc_errors():
     for cls in (InputError, GainError, OutputError, NonFiniteError, EquilibriumError):
         assert issubclass(cls, PbcError)
+
+
+def test_urdf_path_that_is_a_folder_is_named_as_such(tmp_path):
+    with pytest.raises(pb.ModelError, match="is a folder; give the .urdf file"):
+        pb.models.from_urdf(str(tmp_path))
+
+
+def test_certificate_summary_says_not_computed_for_skipped_rates():
+    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1.0], ki=[10.0], q_star=[0.5])
+    cert = pb.certify(cl, n_samples=64, n_boundary=64, optimize=False, empirical=False)
+    text = cert.summary()
+    assert "nan" not in text
+    for name in ("optimized", "empirical", "proven"):
+        line = next(ln for ln in text.splitlines() if ln.startswith(name))
+        assert "not computed" in line and "certified" not in line, line

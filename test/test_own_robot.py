@@ -102,6 +102,7 @@ def test_certify_urdf_gives_the_closed_form_true_rate(arm, capsys):
     assert out.err == ""  # --json: no progress output
 
 
+@pytest.mark.slow  # compiles a new model (or a subprocess): over a minute on 2 cores
 def test_urdf_defaults_follow_the_documented_rules(arm):
     # q*: midpoints of the limits (-1, 2) -> 0.5; law (35); K_P = 2 w M_ii(q*), K_I = w^2 M_ii(q*)
     spec, system, cl = _loop(["certify", "--urdf", arm, "--gravity", GRAVITY])
@@ -189,6 +190,7 @@ def user_file(tmp_path_factory):
     return str(path)
 
 
+@pytest.mark.slow  # compiles a new model (or a subprocess): over a minute on 2 cores
 def test_factory_from_a_file_builds_the_users_double_pendulum(user_file):
     _, system, cl = _loop(["certify", "--model", f"{user_file}:double_pendulum", "--kp", "1,0.5", "--ki", "20,10"])
     assert system.name == "double pendulum" and joint_names(system) == ["hip", "knee"]
@@ -311,6 +313,7 @@ def test_robot_by_name_uses_default_locks_and_rules(capsys):
         robot_info("atlas9000")
 
 
+@pytest.mark.slow  # compiles a new model (or a subprocess): over a minute on 2 cores
 def test_urdf_damping_becomes_the_natural_damping_on_request(tmp_path):
     text = arm_urdf().replace(
         '<limit lower="-1.0" upper="2.0" effort="50" velocity="5"/>',

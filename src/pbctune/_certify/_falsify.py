@@ -180,7 +180,7 @@ def _face_candidates(region, n, Z, rng, HS):
     return np.vstack(pts)
 
 
-def face_minimum(fn: _Fn, region, n, boundary_points, rng, HS, *, per_face=2, deadline=np.inf):
+def face_minimum(fn: _Fn, region, n, boundary_points, rng, HS, *, per_face=1, deadline=np.inf):
     """``(min S found on the region's boundary, its point z, local searches run)``: L-BFGS-B per face of a box."""
     cand = _face_candidates(region, n, boundary_points, rng, HS)
     S, _, _ = fn.batch(cand)

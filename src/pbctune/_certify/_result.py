@@ -258,7 +258,18 @@ class Certificate:
                 "sharp": f"sharp, Phi = {self.phi}, best eps",
                 "optimized": f"optimized, Phi {rc.structure}",
             }[rc.name]
-            rows.append((label, rc.rate, "NOT a bound" if not rc.valid else "certified"))
+            if np.isfinite(rc.rate):
+                rows.append((label, rc.rate, "NOT a bound" if not rc.valid else "certified"))
+            else:
+                rows.append(
+                    (
+                        label,
+                        rc.rate,
+                        "not computed" + (f" ({rc.note})" if rc.note and rc.note != "not computed" else ""),
+                    )
+                )
+        if not np.isfinite(self.empirical_rate):
+            rows[1] = ("empirical rate (simulation)", float("nan"), "not computed")
         if self.proof is None:
             rows.append(("proven (rigorous, arb)", float("nan"), "not computed (certify(..., prove=True))"))
         else:
@@ -275,8 +286,11 @@ class Certificate:
             f"{'rate':38s} {'1/s':>12s} {'% of true':>10s}  status",
         ]
         for lab, v, st in rows:
-            pct = 100 * v / tr if np.isfinite(v) and tr > 0 else float("nan")
-            lines.append(f"{lab:38s} {v:12.6g} {pct:9.2f}%  {st}")
+            if np.isfinite(v):
+                pct = f"{100 * v / tr:9.2f}%" if tr > 0 else f"{'-':>10s}"
+                lines.append(f"{lab:38s} {v:12.6g} {pct}  {st}")
+            else:
+                lines.append(f"{lab:38s} {'-':>12s} {'-':>10s}  {st}")
         b = self.best
         lines += [
             f"beta_min = {self.beta_min:.6g}, beta_max = {self.beta_max:.6g}, ||A|| <= {self.A_norm:.6g}, "

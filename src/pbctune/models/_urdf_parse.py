@@ -241,6 +241,8 @@ def _read_xml(path_or_string):
     else:
         raise ModelError(f"from_urdf expects a file path or a URDF XML string; got {type(path_or_string).__name__}.")
     if text is None:
+        if os.path.isdir(path):
+            raise ModelError(f"URDF path {path!r} is a folder; give the .urdf file inside it (or the XML text itself).")
         if not os.path.isfile(path):
             raise ModelError(f"URDF file {path!r} does not exist; give an existing path or the XML text itself.")
         with open(path, "rb") as fh:
