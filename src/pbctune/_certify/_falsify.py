@@ -93,17 +93,6 @@ def _batch(fam, Z, th, coords):
     return jax.vmap(lambda z: _S_Sd(fam, z, th, coords))(Z)
 
 
-@eqx.filter_jit
-def _vals_jac(fam, z, th, coords):
-    """``[S, -Sdot/(2S), S/|dx|^2]`` and their Jacobian (3, d) at one point."""
-
-    def f(z):
-        S, Sd, r2 = _S_Sd(fam, z, th, coords)
-        return jnp.stack([S, -Sd / (2 * S), S / r2])
-
-    return f(z), jax.jacfwd(f)(z)
-
-
 class _Fn:
     """One ``S`` (family, theta) on one region: batched values and single-point values with Jacobians."""
 
@@ -127,12 +116,26 @@ class _Fn:
         return tuple(np.concatenate(o) for o in out)
 
     def vj(self, z):
-        key = np.asarray(z, float).tobytes()
+        """``[S, -Sdot/(2S), S/|dx|^2]`` at ``z`` and their Jacobian (3, d) by central differences.
+
+        The 2d + 1 points go through the batched program (compiled once per structure, shared with
+        `batch`), so the local searches need no compiled Jacobian of their own (a jacfwd of Sdot
+        costs minutes of compilation per model on 2 cores). The searches only use the Jacobian to
+        move; every value they report is re-evaluated exactly by `batch`.
+        """
+        z = np.asarray(z, float)
+        key = z.tobytes()
         hit = self._cache.get(key)
         if hit is None:
-            v, J = _vals_jac(self.fam, np.asarray(z, dtype=np.float64), self.th, self.coords)
-            hit = (np.asarray(v), np.asarray(J))
-            self.evals += 1
+            d = len(z)
+            h = 1e-6 * np.maximum(1.0, np.abs(z))
+            Z = np.vstack([z, z + np.diag(h), z - np.diag(h)])
+            S, Sd, r2 = self.batch(Z)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                V = np.stack([S, -Sd / (2 * S), S / r2])  # (3, 2d + 1)
+            J = (V[:, 1 : d + 1] - V[:, d + 1 :]) / (2 * h)
+            hit = (V[:, 0], J)
+            self.evals += 1 - len(Z)  # count one evaluation per point asked for (batch counted them all)
             if len(self._cache) > 64:
                 self._cache.clear()
             self._cache[key] = hit
