@@ -144,3 +144,32 @@ def test_the_graph_reader_sees_lazy_and_relative_imports(tmp_path):
 def test_files_are_cohesive():
     long = {str(p.relative_to(SRC)): n for p in PKG.rglob("*.py") if (n := len(p.read_text().splitlines())) > 600}
     assert not long, f"files over 600 lines (split them by concept): {long}"
+
+
+#: The most lines of code (the docstring not counted) one function may have.
+MAX_FUNCTION_LINES = 120
+
+
+def _function_lengths(tree):
+    """``(name, first line, code lines)`` of every function in a module's syntax tree."""
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            has_doc = isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant)
+            first = body[1] if has_doc and len(body) > 1 else body[0]
+            yield node.name, node.lineno, node.end_lineno - first.lineno + 1
+
+
+def test_functions_are_short():
+    long = {
+        f"{p.relative_to(SRC)}:{line} {name}": n
+        for p in PKG.rglob("*.py")
+        for name, line, n in _function_lengths(ast.parse(p.read_text()))
+        if n > MAX_FUNCTION_LINES
+    }
+    assert not long, f"functions over {MAX_FUNCTION_LINES} code lines (split them by step): {long}"
+
+
+def test_the_length_reader_skips_docstrings_and_sees_methods():
+    src = 'class A:\n    def f(self):\n        """Doc\n\n        more."""\n        x = 1\n        return x\n'
+    assert list(_function_lengths(ast.parse(src))) == [("f", 2, 2)]

@@ -23,13 +23,24 @@ def _pct(v, ref):
 
 
 def _blocks(result, fig_paths):
-    """The report as a list of blocks ``(kind, ...)``."""
-    from .._version import __version__
-    from ..models import PERA_INERTIA_ASSUMPTION
-    from ._section5 import JOINT_NAMES
+    """The report as a list of blocks ``(kind, ...)``: a header, then one section after another."""
+    B = _header_blocks(result)
+    B += _summary_blocks(result)
+    B += _model_blocks(result)
+    B += _gains_blocks(result)
+    B += _rates_blocks(result)
+    B += _per_joint_blocks(result)
+    B += _claims_blocks(result)
+    B += _figures_blocks(result, fig_paths)
+    B += _errata_blocks(result)
+    B += _files_and_timings_blocks(result)
+    return B
 
-    P = result.system.params
-    names = list(result.sets)
+
+def _header_blocks(result):
+    """The title and the provenance line."""
+    from .._version import __version__
+
     B = []
     B.append(("h", 1, "pbctune reproduce: Section 5 of the paper (PERA, Table 1)"))
     B.append(
@@ -47,8 +58,13 @@ def _blocks(result, fig_paths):
             "those of ERRATA.md (summarized at the end).",
         )
     )
+    return B
 
-    # ---- summary
+
+def _summary_blocks(result):
+    """The section 'summary'."""
+    B = []
+    names = list(result.sets)
     B.append(("h", 2, "Summary"))
     items = []
     for c in result.claims:
@@ -66,8 +82,13 @@ def _blocks(result, fig_paths):
             "(the certificate is local: ERRATA E8).",
         )
     )
+    return B
 
-    # ---- model
+
+def _model_blocks(result):
+    """The section 'model'."""
+    P = result.system.params
+    B = []
     B.append(("h", 2, "The model"))
     B.append(
         (
@@ -98,9 +119,16 @@ def _blocks(result, fig_paths):
             ],
         )
     )
-    B.append(("quote", "Assumption about the inertias: " + PERA_INERTIA_ASSUMPTION.format(**P)))
+    from ..models import PERA_INERTIA_ASSUMPTION
 
-    # ---- gains
+    B.append(("quote", "Assumption about the inertias: " + PERA_INERTIA_ASSUMPTION.format(**P)))
+    return B
+
+
+def _gains_blocks(result):
+    """The section 'gains'."""
+    B = []
+    names = list(result.sets)
     B.append(("h", 2, "The gains (Table 1)"))
     B.append(
         (
@@ -117,8 +145,13 @@ def _blocks(result, fig_paths):
             ],
         )
     )
+    return B
 
-    # ---- rates
+
+def _rates_blocks(result):
+    """The section 'rates'."""
+    B = []
+    names = list(result.sets)
     B.append(("h", 2, "Rates"))
     reg = result.sets[names[0]].certificate.region.describe(3)
     B.append(
@@ -219,8 +252,13 @@ def _blocks(result, fig_paths):
                 + "Treat these certificates with care.",
             )
         )
+    return B
 
-    # ---- per joint
+
+def _per_joint_blocks(result):
+    """The section 'per joint'."""
+    B = []
+    names = list(result.sets)
     B.append(("h", 2, "Per-joint rates and settling times"))
     B.append(
         (
@@ -233,6 +271,8 @@ def _blocks(result, fig_paths):
             "The settling time is the last time |q_i - q*_i| exceeds 2 % of |q_i(0) - q*_i|.",
         )
     )
+    from ._section5 import JOINT_NAMES
+
     hdr = ["set"] + [f"q{j + 1} {JOINT_NAMES[j]}: true / empirical [1/s], settling [s]" for j in range(3)]
     rows = []
     for s in names:
@@ -259,8 +299,12 @@ def _blocks(result, fig_paths):
     if weak:
         B.append(("p", "Weak couplings left out of the per-joint rates (they are in rates.json):"))
         B.append(("ul", weak))
+    return B
 
-    # ---- claims
+
+def _claims_blocks(result):
+    """The section 'claims'."""
+    B = []
     B.append(("h", 2, "The claims of Section 5, in the model"))
     B.append(
         (
@@ -301,16 +345,26 @@ def _blocks(result, fig_paths):
             rows,
         )
     )
+    return B
 
-    # ---- figures
+
+def _figures_blocks(result, fig_paths):
+    """The section 'figures'."""
+    B = []
     B.append(("h", 2, "Figures"))
     for key in ("fig2", "fig3", "joints", "joint_errors", "decay"):
         if key in fig_paths:
             B.append(("img", fig_paths[key], FIGURES[key][1]))
     if not fig_paths:
         B.append(("p", "(figures not written: run without --no-figures)"))
+    return B
 
-    # ---- errata
+
+def _errata_blocks(result):
+    """The section 'errata'."""
+    P = result.system.params
+    B = []
+    names = list(result.sets)
     B.append(("h", 2, "Errata that change the numbers"))
     s1 = result.sets.get("S1", result.sets[names[0]]).certificate
     B.append(
@@ -337,8 +391,12 @@ def _blocks(result, fig_paths):
             ],
         )
     )
+    return B
 
-    # ---- definitions, files, timings
+
+def _files_and_timings_blocks(result):
+    """The section 'definitions, files, timings'."""
+    B = []
     B.append(("h", 2, "Files and timings"))
     what = {
         "rates": "per gain set the fields of `pbctune certify --json`, per-joint true and empirical rates "

@@ -171,7 +171,6 @@ def reproduce(
     -------
     ReproduceResult
     """
-    from .._certify._certify import certify
     from .._loop._pid import pid_pbc
     from .._util._parse import parse_count, parse_seed, parse_vector
     from ..models import pera
@@ -232,59 +231,80 @@ def reproduce(
     t_final = float(t_final)
 
     sets = {}
-    total = len(loops)
     for i, (name, cl) in enumerate(loops.items()):
-        g = PERA_GAIN_SETS[name]
-        tag = f"[{i + 1}/{total}] {name}"
-        first = " (compiles the certificate once, ~20-60 s)" if i == 0 else ""
-        say(f"{tag}: kp = {g['kp']}, ki = {g['ki']}: certifying{first} ...")
-        ts = time.perf_counter()
-        cprog = (lambda m, _t=tag: say(f"{_t}:     certify: {m}")) if (verbose and progress) else False
-        cert = certify(
-            cl,
-            n_samples=n_samples,
-            n_verify=n_verify,
-            optimize=optimize,
-            empirical=True,
-            seed=seed,
-            progress=cprog,  # pyright: ignore[reportArgumentType]  # certify's progress also takes a callable (its default False is not annotated)
+        tag = f"[{i + 1}/{len(loops)}] {name}"
+        certify_kw = {"n_samples": n_samples, "n_verify": n_verify, "optimize": optimize, "seed": seed}
+        sets[name] = _run_gain_set(
+            name, cl, truth[name], x0, t_final, certify_kw, say, tag, first=i == 0, verbose=verbose and progress
         )
-        tc = time.perf_counter() - ts
-        say(
-            f"{tag}: certified in {tc:.1f} s: true {cert.true_local_rate:.4g}, optimized "
-            f"{_g(cert.optimized.rate, 4)}, sharp {_g(cert.sharp.rate, 4)} 1/s; simulating {t_final:g} s from q0 ..."
-        )
-        ts = time.perf_counter()
-        sim = _simulate_like(cert, cl, x0, t_final)
-        tsim = time.perf_counter() - ts
-        from .._simulate._decay import empirical_rate
-
-        rates, modes = truth[name]
-        res = GainSetResult(
-            name=name,
-            gains=dict(g),
-            closed_loop=cl,
-            certificate=cert,
-            simulation=sim,
-            joint_true_rates=rates,
-            joint_modes=modes,
-            joint_empirical_rates=joint_empirical_rates(sim),
-            settling_times=sim.settling_times(tol=0.02)[0],
-            empirical_rate=empirical_rate(sim.t, _tail_envelope(sim.error_norm()[0]), lo=1e-8, hi=1e-3),
-            entry=_entries(cert, sim),
-            timings={"certify": tc, "simulate": tsim},
-        )
-        sets[name] = res
-        ent = res.entry.get("optimized") or res.entry.get("sharp")
-        say(
-            f"{tag}: done ({tc + tsim:.1f} s; simulation {tsim:.1f} s"
-            + (f"; enters the certified set at t = {ent['time']:.3g} s" if ent else "; never enters the certified set")
-            + ")"
-        )
-        timings[name] = tc + tsim
+        timings[name] = sets[name].timings["certify"] + sets[name].timings["simulate"]
 
     claims = check_claims(sets, rel_tol)
-    rates = _rates_json(system, sets, q_star, q0, t_final, participation_threshold, rel_tol, seed)
+    result = _write_outputs(
+        out_dir, run_id, inputs, system, sets, claims, q_star, q0, t_final, timings, say, figures=figures, T0=T0
+    )
+    say(f"done in {timings['total']:.1f} s (run {run_id})")
+    return result
+
+
+def _run_gain_set(name, cl, truth, x0, t_final, certify_kw, say, tag, *, first, verbose) -> GainSetResult:
+    """Certify one gain set of Table 1, simulate it from ``(q0, 0)`` and collect its per-joint figures."""
+    from .._certify._certify import certify
+    from .._simulate._decay import empirical_rate
+    from ._section5 import PERA_GAIN_SETS
+
+    g = PERA_GAIN_SETS[name]
+    say(
+        f"{tag}: kp = {g['kp']}, ki = {g['ki']}: certifying"
+        + (" (compiles the certificate once, ~20-60 s)" if first else "")
+        + " ..."
+    )
+    ts = time.perf_counter()
+    cprog = (lambda m, _t=tag: say(f"{_t}:     certify: {m}")) if verbose else False
+    cert = certify(
+        cl,
+        **certify_kw,
+        empirical=True,
+        progress=cprog,  # pyright: ignore[reportArgumentType]  # certify's progress also takes a callable (its default False is not annotated)
+    )
+    tc = time.perf_counter() - ts
+    say(
+        f"{tag}: certified in {tc:.1f} s: true {cert.true_local_rate:.4g}, optimized "
+        f"{_g(cert.optimized.rate, 4)}, sharp {_g(cert.sharp.rate, 4)} 1/s; simulating {t_final:g} s from q0 ..."
+    )
+    ts = time.perf_counter()
+    sim = _simulate_like(cert, cl, x0, t_final)
+    tsim = time.perf_counter() - ts
+    rates, modes = truth
+    res = GainSetResult(
+        name=name,
+        gains=dict(g),
+        closed_loop=cl,
+        certificate=cert,
+        simulation=sim,
+        joint_true_rates=rates,
+        joint_modes=modes,
+        joint_empirical_rates=joint_empirical_rates(sim),
+        settling_times=sim.settling_times(tol=0.02)[0],
+        empirical_rate=empirical_rate(sim.t, _tail_envelope(sim.error_norm()[0]), lo=1e-8, hi=1e-3),
+        entry=_entries(cert, sim),
+        timings={"certify": tc, "simulate": tsim},
+    )
+    ent = res.entry.get("optimized") or res.entry.get("sharp")
+    say(
+        f"{tag}: done ({tc + tsim:.1f} s; simulation {tsim:.1f} s"
+        + (f"; enters the certified set at t = {ent['time']:.3g} s" if ent else "; never enters the certified set")
+        + ")"
+    )
+    return res
+
+
+def _write_outputs(
+    out_dir, run_id, inputs, system, sets, claims, q_star, q0, t_final, timings, say, *, figures, T0
+) -> ReproduceResult:
+    """Write rates.json, claims.json, the figures, the report and, last, manifest.json."""
+    rel_tol, threshold, seed = inputs["rel_tol"], inputs["participation_threshold"], inputs["seed"]
+    rates = _rates_json(system, sets, q_star, q0, t_final, threshold, rel_tol, seed)
     rates = {"run_id": run_id, **rates}
     # the run starts writing: an earlier run's files go first (documented names only), its manifest first of all,
     # so that a folder interrupted from here on has no manifest and is reported as incomplete
@@ -338,7 +358,6 @@ def reproduce(
         inputs=jsonable(inputs),
         files=[v for k, v in paths.items() if k != "manifest"],
     )
-    say(f"done in {timings['total']:.1f} s (run {run_id})")
     return result
 
 

@@ -304,6 +304,42 @@ def _lump(props, body, R, p, link: _Link):
 
 
 def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
+    """The kinematic tree of a parsed ``<robot>``: bodies in depth-first order, links lumped, checked."""
+    links, joints, parent_joint = _links_and_joints(root_el, locked)
+    root = _root_link(links, parent_joint)
+    info, props = _walk(root, links, joints, locked)
+    n = len(info["joint_names"])
+    if n == 0:
+        raise ModelError(
+            "the URDF has no movable joints (revolute, continuous or prismatic) after locking; "
+            "there is nothing to model. Unlock a joint or add one."
+        )
+    mass, com, inertia = _body_inertias(props, info, n)
+    return _Tree(
+        robot_name=root_el.get("name") or "robot",
+        joint_names=info["joint_names"],
+        joint_types=info["joint_types"],
+        parent=info["parent"],
+        R_fixed=np.array(info["R_fixed"]),
+        p_fixed=np.array(info["p_fixed"]),
+        axis=np.array(info["axis"]),
+        mass=mass,
+        com=com,
+        inertia=inertia,
+        lower=info["lower"],
+        upper=info["upper"],
+        effort=info["effort"],
+        velocity=info["velocity"],
+        damping=info["damping"],
+        friction=info["friction"],
+        link_masses={name: float(link.mass) for name, link in links.items()},
+        base_mass=float(props[-1][0]),
+        body_links=info["body_links"],
+    )
+
+
+def _links_and_joints(root_el, locked: Mapping[str, float]):
+    """Parse and check the links and joints: unique names, a tree, lockable locked joints, no mimic."""
     links = {}
     for el in root_el.findall("link"):
         link = _parse_link(el)
@@ -345,6 +381,11 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
                 f"Lock it, e.g. locked_joints={{{j.name!r}: 0.0}}, or remove the <mimic> tag to make "
                 "it an independent joint."
             )
+    return links, joints, parent_joint
+
+
+def _root_link(links, parent_joint) -> str:
+    """The one link without a parent joint."""
     roots = [name for name in links if name not in parent_joint]
     if not roots:
         raise ModelError(
@@ -356,6 +397,11 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
             f"the URDF has {len(roots)} root links {roots}: the links are not connected into one tree. "
             "Connect them with joints (or delete unused links)."
         )
+    return roots[0]
+
+
+def _walk(root, links, joints, locked):
+    """Depth-first from the root: per movable joint its frame, axis, limits and the mass properties lumped into it."""
     children = {name: [] for name in links}
     for j in joints.values():  # document order
         children[j.parent].append(j)
@@ -378,7 +424,7 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
     )
     props = {-1: [0.0, np.zeros(3), np.zeros((3, 3))]}
     visited = set()
-    stack = [(roots[0], -1, np.eye(3), np.zeros(3), None)]  # (link, body, R, p, movable joint into link)
+    stack = [(root, -1, np.eye(3), np.zeros(3), None)]  # (link, body, R, p, movable joint into link)
     while stack:
         lname, body, R, p, j = stack.pop()
         visited.add(lname)
@@ -419,15 +465,14 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
     if len(visited) != len(links):
         cut = sorted(set(links) - visited)
         raise ModelError(
-            f"links {cut} are not reachable from the root link {roots[0]!r}: their joints form a "
+            f"links {cut} are not reachable from the root link {root!r}: their joints form a "
             "closed loop. A URDF must be a tree; remove a joint to cut the loop."
         )
-    n = len(info["joint_names"])
-    if n == 0:
-        raise ModelError(
-            "the URDF has no movable joints (revolute, continuous or prismatic) after locking; "
-            "there is nothing to model. Unlock a joint or add one."
-        )
+    return info, props
+
+
+def _body_inertias(props, info, n):
+    """Mass, centre of mass and inertia about it, per body; refuses a joint that moves no mass."""
     mass = np.array([props[k][0] for k in range(n)])
     com = np.zeros((n, 3))
     inertia = np.zeros((n, 3, 3))
@@ -448,24 +493,4 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
                 f"({info['body_links'][k]}) have no <inertial> data or zero mass, so M(q) is singular. "
                 "Add <inertial> mass and inertia to those links, or lock the joint with locked_joints."
             )
-    return _Tree(
-        robot_name=root_el.get("name") or "robot",
-        joint_names=info["joint_names"],
-        joint_types=info["joint_types"],
-        parent=info["parent"],
-        R_fixed=np.array(info["R_fixed"]),
-        p_fixed=np.array(info["p_fixed"]),
-        axis=np.array(info["axis"]),
-        mass=mass,
-        com=com,
-        inertia=inertia,
-        lower=info["lower"],
-        upper=info["upper"],
-        effort=info["effort"],
-        velocity=info["velocity"],
-        damping=info["damping"],
-        friction=info["friction"],
-        link_masses={name: float(link.mass) for name, link in links.items()},
-        base_mass=float(props[-1][0]),
-        body_links=info["body_links"],
-    )
+    return mass, com, inertia
