@@ -59,8 +59,18 @@ class MechanicalSystem(eqx.Module):
         Name used in reports.
     params : dict, optional
         Physical parameters (for reports; the functions close over their values).
+    theta : dict of str to float, optional
+        Parameters that the functions take as an argument instead of closing
+        over them: then ``M(q, theta)``, ``U(q, theta)`` (and ``D(q, p, theta)``
+        when ``D`` is given), with ``theta`` the array of the values in the
+        dict's order. Two systems that differ only in ``theta`` (same function
+        objects) share every compiled program: a parameter sweep or a robust
+        certificate compiles once. They are reported in `params` with the
+        others.
     assumptions : tuple of str, optional
         Modelling assumptions a report must state (e.g. estimated inertias).
+        With ``theta``, each is a `str.format` template of the parameters
+        (``"I1 = {I1} kg m^2 is assumed"``), filled in by `assumptions`.
     q_check : array_like, optional
         ``(k, n)`` configurations at which ``M`` is checked to be symmetric
         positive definite and ``M``, ``U`` finite. Default: the origin and eight
@@ -90,14 +100,28 @@ class MechanicalSystem(eqx.Module):
     G: jax.Array
     G_perp: jax.Array
     G_pinv: jax.Array
+    theta: jax.Array
     n: int = eqx.field(static=True)
     m: int = eqx.field(static=True)
     name: str = eqx.field(static=True)
-    params: dict = eqx.field(static=True)
-    assumptions: tuple = eqx.field(static=True)
+    static_params: dict = eqx.field(static=True)
+    theta_names: tuple = eqx.field(static=True)
+    assumption_templates: tuple = eqx.field(static=True)
 
     def __init__(
-        self, M, U, n, D=None, G=None, *, name="system", params=None, assumptions=(), q_check=None, kinetic_terms=None
+        self,
+        M,
+        U,
+        n,
+        D=None,
+        G=None,
+        *,
+        name="system",
+        params=None,
+        assumptions=(),
+        q_check=None,
+        kinetic_terms=None,
+        theta=None,
     ):
         if not callable(M) or not callable(U):
             raise ModelError("M and U must be callables of q (JAX-traceable functions), e.g. M=lambda q: ...")
@@ -129,8 +153,14 @@ class MechanicalSystem(eqx.Module):
         self.n = n
         self.m = m
         self.name = str(name)
-        self.params = dict(params or {})
-        self.assumptions = tuple(assumptions)
+        theta = dict(theta or {})
+        values = np.array([float(v) for v in theta.values()], dtype=np.float64)
+        if not np.all(np.isfinite(values)):
+            raise ModelError(f"theta must hold finite numbers; got {theta}.")
+        self.theta = jnp.asarray(values)
+        self.theta_names = tuple(str(k) for k in theta)
+        self.static_params = {k: v for k, v in dict(params or {}).items() if k not in theta}
+        self.assumption_templates = tuple(str(a) for a in assumptions)
         if q_check is None:
             rng = np.random.default_rng(0)
             q_check = np.vstack([np.zeros(n), rng.uniform(-np.pi, np.pi, size=(8, n))])
@@ -153,8 +183,8 @@ class MechanicalSystem(eqx.Module):
         if q_samples.shape[1] != self.n:
             raise ModelError(f"configurations must have n = {self.n} entries; got shape {q_samples.shape}.")
         try:
-            Ms = np.asarray(jax.vmap(self.M_fn)(jnp.asarray(q_samples)))
-            Us = np.asarray(jax.vmap(self.U_fn)(jnp.asarray(q_samples)))
+            Ms = np.asarray(jax.vmap(self._M)(jnp.asarray(q_samples)))
+            Us = np.asarray(jax.vmap(self.U)(jnp.asarray(q_samples)))
         except (TypeError, ValueError, IndexError, KeyError, AttributeError, ArithmeticError) as exc:
             raise ModelError(
                 f"evaluating M(q) or U(q) failed ({type(exc).__name__}: {exc}). "
@@ -180,10 +210,29 @@ class MechanicalSystem(eqx.Module):
                     f"{lam:.3g}); check the inertia parameters, which must give M(q) > 0."
                 )
 
+    # ------------------------------------------------------------- parameters
+    @property
+    def params(self) -> dict:
+        """Physical parameters: the ``theta`` values (by name, first) and the fixed ones (for reports)."""
+        if not self.theta_names:
+            return self.static_params
+        values = np.asarray(self.theta, dtype=np.float64)
+        return {**{k: float(v) for k, v in zip(self.theta_names, values)}, **self.static_params}
+
+    @property
+    def assumptions(self) -> tuple:
+        """Modelling assumptions a report must state (templates filled in with `params` for a ``theta`` system)."""
+        if not self.theta_names:
+            return self.assumption_templates
+        return tuple(a.format(**self.params) for a in self.assumption_templates)
+
+    def _M(self, q):
+        return self.M_fn(q, self.theta) if self.theta_names else self.M_fn(q)
+
     # --------------------------------------------------------------- energies
     def M(self, q):
         """Mass matrix ``M(q)`` (symmetrized)."""
-        return sym(self.M_fn(q))
+        return sym(self._M(q))
 
     def Minv(self, q):
         """Inverse mass matrix (Cholesky-based small-matrix kernel)."""
@@ -191,21 +240,21 @@ class MechanicalSystem(eqx.Module):
 
     def U(self, q):
         """Potential energy ``U(q)``."""
-        return self.U_fn(q)
+        return self.U_fn(q, self.theta) if self.theta_names else self.U_fn(q)
 
     def grad_U(self, q):
         """Gradient of the potential (autodiff)."""
-        return jax.grad(self.U_fn)(q)
+        return jax.grad(self.U)(q)
 
     def hess_U(self, q):
         """Hessian of the potential (autodiff)."""
-        return jax.hessian(self.U_fn)(q)
+        return jax.hessian(self.U)(q)
 
     def D(self, q, p):
         """Natural damping ``D(q, p)`` (zero if none was given)."""
         if self.D_fn is None:
             return jnp.zeros((self.n, self.n), dtype=jnp.result_type(q, p, float))
-        return self.D_fn(q, p)
+        return self.D_fn(q, p, self.theta) if self.theta_names else self.D_fn(q, p)
 
     def kinetic_terms(self, q, qd):
         """``(b, Mdot qd)`` with ``b_i = qd^T (dM/dq_i) qd / 2`` and ``Mdot = sum_i (dM/dq_i) qd_i``.
@@ -220,7 +269,7 @@ class MechanicalSystem(eqx.Module):
 
     def H(self, q, p):
         """Hamiltonian ``H = p^T M^-1 p / 2 + U`` of (14)."""
-        return 0.5 * p @ self.Minv(q) @ p + self.U_fn(q)
+        return 0.5 * p @ self.Minv(q) @ p + self.U(q)
 
     def grad_H(self, q, p):
         """``(grad_q H, grad_p H)`` by autodiff."""

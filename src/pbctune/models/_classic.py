@@ -103,25 +103,41 @@ def pera(I1=None, I2=None, I3=None, m2=None, dc2=None, g=None, *, damping=None) 
     for k, v in dict(I1=I1, I2=I2, I3=I3, m2=m2, dc2=dc2, g=g).items():
         if v is not None:
             P[k] = float(v)
-    I1_, I2_, I3_, m2_, dc2_, g_ = (P[k] for k in ("I1", "I2", "I3", "m2", "dc2", "g"))
-
-    def M(q):
-        s, c = jnp.sin(q[1]), jnp.cos(q[1])
-        m11 = I1_ + I2_ + I3_ + m2_ * dc2_**2 * s**2
-        m13 = I3_ * c
-        m22 = I2_ + I3_ + m2_ * dc2_**2
-        z = jnp.zeros_like(s)
-        return jnp.array([[m11, z, m13], [z, m22 + z, z], [m13, z, I3_ + z]])
-
-    def U(q):
-        return m2_ * dc2_ * g_ * (1.0 - jnp.cos(q[1]))
-
+    theta = {k: P[k] for k in _PERA_THETA}
     D = None
     if damping is not None:
         Dm = jnp.diag(jnp.asarray(damping, dtype=jnp.float64))
-        D = lambda q, p: Dm  # noqa: E731
+        D = lambda q, p, theta: Dm  # noqa: E731
         P["damping"] = [float(v) for v in damping]
-    return MechanicalSystem(M, U, 3, D=D, name="pera", params=P, assumptions=(PERA_INERTIA_ASSUMPTION.format(**P),))
+    return MechanicalSystem(
+        _pera_M,
+        _pera_U,
+        3,
+        D=D,
+        name="pera",
+        params=P,
+        theta=theta,
+        assumptions=(PERA_INERTIA_ASSUMPTION,),
+    )
+
+
+#: The PERA parameters the functions take as ``theta`` (one compiled program serves every value).
+_PERA_THETA = ("I1", "I2", "I3", "m2", "dc2", "g")
+
+
+def _pera_M(q, theta):
+    I1, I2, I3, m2, dc2 = theta[0], theta[1], theta[2], theta[3], theta[4]
+    s, c = jnp.sin(q[1]), jnp.cos(q[1])
+    m11 = I1 + I2 + I3 + m2 * dc2**2 * s**2
+    m13 = I3 * c
+    m22 = I2 + I3 + m2 * dc2**2
+    z = jnp.zeros_like(s)
+    return jnp.array([[m11, z, m13], [z, m22 + z, z], [m13, z, I3 + z]])
+
+
+def _pera_U(q, theta):
+    m2, dc2, g = theta[3], theta[4], theta[5]
+    return m2 * dc2 * g * (1.0 - jnp.cos(q[1]))
 
 
 @_memoized
@@ -143,16 +159,18 @@ def pendulum(m=None, l=None, g=None, b=None) -> MechanicalSystem:
     for k, v in dict(m=m, l=l, g=g, b=b).items():
         if v is not None:
             P[k] = float(v)
-    m_, l_, g_, b_ = P["m"], P["l"], P["g"], P["b"]
-    D = (lambda q, p: jnp.array([[b_]])) if b_ else None
+    D = (lambda q, p, theta, _b=P["b"]: jnp.array([[_b]])) if P["b"] else None
     return MechanicalSystem(
-        lambda q: jnp.array([[m_ * l_**2]]) + 0.0 * q[0],
-        lambda q: m_ * g_ * l_ * (1.0 - jnp.cos(q[0])),
-        1,
-        D=D,
-        name="pendulum",
-        params=P,
+        _pendulum_M, _pendulum_U, 1, D=D, name="pendulum", params=P, theta={k: P[k] for k in ("m", "l", "g")}
     )
+
+
+def _pendulum_M(q, theta):
+    return jnp.array([[theta[0] * theta[1] ** 2]]) + 0.0 * q[0]
+
+
+def _pendulum_U(q, theta):
+    return theta[0] * theta[2] * theta[1] * (1.0 - jnp.cos(q[0]))
 
 
 @_memoized
@@ -188,16 +206,18 @@ def pelican(**overrides) -> MechanicalSystem:
     if unknown:
         raise InputError(f"unknown Pelican parameters {sorted(unknown)}; known: {sorted(P)}. Pass only those names.")
     P.update({k: float(v) for k, v in overrides.items()})
-    l1, lc1, lc2, m1, m2, I1, I2, g = (P[k] for k in ("l1", "lc1", "lc2", "m1", "m2", "I1", "I2", "g"))
+    return MechanicalSystem(_pelican_M, _pelican_U, 2, name="pelican", params=P, theta=P)
 
-    def M(q):
-        c2 = jnp.cos(q[1])
-        m11 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I1 + I2
-        m12 = m2 * (lc2**2 + l1 * lc2 * c2) + I2
-        m22 = m2 * lc2**2 + I2 + 0.0 * c2
-        return jnp.array([[m11, m12], [m12, m22]])
 
-    def U(q):
-        return (m1 * lc1 + m2 * l1) * g * (1 - jnp.cos(q[0])) + m2 * lc2 * g * (1 - jnp.cos(q[0] + q[1]))
+def _pelican_M(q, theta):
+    l1, _, lc1, lc2, m1, m2, I1, I2, _ = (theta[i] for i in range(9))
+    c2 = jnp.cos(q[1])
+    m11 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I1 + I2
+    m12 = m2 * (lc2**2 + l1 * lc2 * c2) + I2
+    m22 = m2 * lc2**2 + I2 + 0.0 * c2
+    return jnp.array([[m11, m12], [m12, m22]])
 
-    return MechanicalSystem(M, U, 2, name="pelican", params=P)
+
+def _pelican_U(q, theta):
+    l1, _, lc1, lc2, m1, m2, _, _, g = (theta[i] for i in range(9))
+    return (m1 * lc1 + m2 * l1) * g * (1 - jnp.cos(q[0])) + m2 * lc2 * g * (1 - jnp.cos(q[0] + q[1]))
