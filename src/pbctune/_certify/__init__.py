@@ -4,7 +4,8 @@ Data flow: closed loop -> canonical form (1) (`_canonical`) -> Lyapunov family
 S = H + eps p^T Phi grad U (2), (8)-(10) (`_lyapunov`) -> region and samples
 (`_region`, `_sampling`) -> pointwise kernels (`_pointwise`) -> scalar rates
 (`_rates`), LP-optimized rate (`_optimize`), empirical check (`_empirical`) ->
-`certify` (`_certify`) -> `Certificate` (`_result`).
+`certify` (`_certify`) -> `Certificate` (`_result`); over a parameter box,
+`robust_certify` (`_robust`) -> `RobustCertificate` (`_robust_result`).
 """
 
 from ._canonical import CanonicalForm, canonical_form
@@ -13,6 +14,8 @@ from ._lyapunov import Lyapunov, LyapunovFamily
 from ._pointwise import pointwise_rates
 from ._region import Ball, Box, default_region
 from ._result import Certificate, RateCertificate
+from ._robust import robust_certify
+from ._robust_result import ParameterPoint, RobustCertificate
 from ._sampling import SampleSet
 
 __all__ = [
@@ -28,4 +31,7 @@ __all__ = [
     "certify",
     "Certificate",
     "RateCertificate",
+    "robust_certify",
+    "RobustCertificate",
+    "ParameterPoint",
 ]

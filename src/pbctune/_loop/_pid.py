@@ -32,6 +32,12 @@ class PIDPBC(Controller):
     ``D_d = D + G K_P G^T``, which the methods use instead of evaluating the
     general formulas with a zero gain (the PI-PBC loops of Section 5 run
     about twice as fast through the certificate).
+
+    ``compensator`` (optional) is the model the gravity compensation of (35)
+    uses when it is not the plant's own (a nominal model of an uncertain plant,
+    `mismatched_loop`): the law adds ``G^-1 grad U_c(q)`` of that model, and
+    ``U_d = (G^T q + kappa)^T K_I (G^T q + kappa) / 2 + U(q) - U_c(q)`` keeps
+    the closed loop in the form (16)-(17).
     """
 
     system: Any
@@ -42,13 +48,18 @@ class PIDPBC(Controller):
     q_star: jax.Array
     gravity_compensation: bool = eqx.field(static=True)
     kd_zero: bool = eqx.field(static=True, default=False)
+    compensator: Any = None
 
     # ---------------------------------------------------------- (24)
     def Ud(self, q):
         """``U_d = (G^T q + kappa)^T K_I (G^T q + kappa) / 2 + U(q)`` (24); no ``U`` for (35)."""
         e = self.system.G.T @ q + self.kappa
         Ui = 0.5 * e @ self.KI @ e
-        return Ui if self.gravity_compensation else Ui + self.system.U(q)
+        if not self.gravity_compensation:
+            return Ui + self.system.U(q)
+        if self.compensator is not None:
+            return Ui + (self.system.U(q) - self.compensator.U(q))
+        return Ui
 
     def _S(self, q):
         G = self.system.G
@@ -104,7 +115,10 @@ class PIDPBC(Controller):
         """
         u0 = -self.KP @ y - self.KI @ (self.system.G.T @ q + self.kappa)
         if self.gravity_compensation:
-            gU = self.system.grad_U(q) if grad_U is None else grad_U
+            if self.compensator is not None:
+                gU = self.compensator.grad_U(q)
+            else:
+                gU = self.system.grad_U(q) if grad_U is None else grad_U
             u0 = u0 + jnp.linalg.solve(self.system.G, gU)
         return u0
 

@@ -20,15 +20,16 @@ MODEL_OPTION_FLAGS = {
     "gravity_compensation": "--gravity-compensation/--no-gravity-compensation",
     "kv": "--kv",
     "damping": "--damping",
+    "param": "--param",
 }
 _PID = ("q_star", "kp", "ki", "kd", "gravity_compensation")
 _IDA = ("kv", "damping")
 #: Which of `MODEL_OPTION_FLAGS` each built-in model honours. The IDA-PBC designs of iwp and
 #: ball_and_beam hold q* = (0, 0) only (Ortega et al. 2002), so --q-star does not apply to them.
 MODEL_OPTIONS = {
-    "pera": _PID + ("inertia",),
-    "pendulum": _PID,
-    "pelican": _PID,
+    "pera": _PID + ("inertia", "param"),
+    "pendulum": _PID + ("param",),
+    "pelican": _PID + ("param",),
     "panda": _PID,
     "ur5": _PID,
     "iwp": _IDA,

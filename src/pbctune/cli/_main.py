@@ -11,13 +11,14 @@ import json
 import os
 import sys
 import warnings
+from typing import Any
 
 import numpy as np
 
-from .._errors import PbcError
+from .._errors import OptionError, PbcError
 from ._model_source import joint_names, joint_table, robot_rows
 from ._options import add_force_argument, add_model_arguments, count, positive_float, seed_type
-from ._registry import MODELS, closed_loop_from_args
+from ._registry import MODELS, closed_loop_from_args, parameter_ranges_from_args
 
 __all__ = ["main", "build_parser"]
 
@@ -87,10 +88,9 @@ def cmd_certify(args):
 
     if args.out is not None:
         check_output_dir(args.out, outputs=CERTIFY_OUTPUTS, force=args.force)
-    _, _, cl = closed_loop_from_args(args)
-    cert = certify(
-        cl,
-        _region_from_args(args, cl),
+    spec, _, cl = closed_loop_from_args(args, allow_ranges=True)
+    ranges, builder = parameter_ranges_from_args(args, spec)  # --inertia lo:hi, --param NAME=lo:hi
+    options: dict[str, Any] = dict(
         phi=args.phi,
         structure=args.structure,
         n_samples=args.samples,
@@ -98,10 +98,12 @@ def cmd_certify(args):
         optimize=not args.no_optimize,
         empirical=not args.no_simulate,
         seed=args.seed,
-        progress=not args.json and not args.quiet,
         prove=args.prove,
         prove_budget_s=args.prove_budget,
     )
+    if ranges:
+        return _certify_robust(args, cl, ranges, builder, options)
+    cert = certify(cl, _region_from_args(args, cl), progress=not args.json and not args.quiet, **options)
     if args.json:
         print(json.dumps({**cert.to_dict(), "joint_names": joint_names(cl.system)}, indent=2))
     else:
@@ -116,6 +118,47 @@ def cmd_certify(args):
             from ._options import save_plot
 
             save_plot(cert.plot, os.path.join(args.out, "certificate.png"))
+        if not args.json:
+            print(f"wrote {args.out}/certificate.json")
+    return 0
+
+
+def _certify_robust(args, cl, ranges, builder, options):
+    """``pbctune certify`` with parameter ranges: the robust certificate (JSON keys of the nominal one, plus
+    ``parameter_box``, ``worst_true_local_rate``, ``worst_parameters``, ``worst_steady_state_error``)."""
+    from .._certify._robust import robust_certify
+    from .._util._io import atomic_write_text
+
+    if args.prove:
+        raise OptionError(
+            "--prove with parameter ranges: the prover treats the state as its box variables, not the "
+            "parameters, so a proof over the parameter box is not available; leave --prove out."
+        )
+
+    rob = robust_certify(
+        cl,
+        ranges,
+        builder=builder,
+        q_radius=0.1 if args.q_radius is None else args.q_radius,
+        v_radius=0.5 if args.v_radius is None else args.v_radius,
+        progress=not args.json and not args.quiet,
+        **options,
+    )
+    base = rob.nominal_certificate or rob.worst_rate_point.certificate
+    robust = rob.to_dict()
+    d = {**(base.to_dict() if base is not None else {}), **robust, "joint_names": joint_names(cl.system)}
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        print(joint_table(cl))
+        if base is not None:
+            print(rate_table(base))
+        print(rob.summary())
+    if args.out:
+        import os
+
+        os.makedirs(args.out, exist_ok=True)
+        atomic_write_text(os.path.join(args.out, "certificate.json"), json.dumps(d, indent=2) + "\n")
         if not args.json:
             print(f"wrote {args.out}/certificate.json")
     return 0

@@ -15,7 +15,18 @@ def add_model_arguments(p, *, gains=True):
     """The model and gain options shared by the commands."""
     add_model_source_arguments(p)  # --model, --urdf, --lock, --gravity (cli/_model_source.py)
     p.add_argument("--q-star", dest="q_star", help="equilibrium q*, comma list (default: the model's)")
-    p.add_argument("--inertia", help="PERA only: I1,I2,I3 in kg m^2 (default 0.03,0.016,0.006, an estimate)")
+    p.add_argument(
+        "--inertia",
+        help="PERA only: I1,I2,I3 in kg m^2 (default 0.03,0.016,0.006, an estimate); an entry lo:hi is a range "
+        "(pbctune certify: the robust certificate over it)",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=lo:hi",
+        help="pera, pendulum, pelican: a model parameter's value or range, repeatable (e.g. m2=0.8:1.5); "
+        "ranges: pbctune certify only",
+    )
     if gains:
         p.add_argument("--kp", help="K_P: comma list (diagonal) or JSON symmetric matrix")
         p.add_argument("--ki", help="K_I: comma list (diagonal) or JSON symmetric matrix")

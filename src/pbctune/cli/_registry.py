@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._errors import OptionError
 from .._paper._section5 import PERA_GAIN_SETS, PERA_Q_STAR
 from .._util._parse import parse_gain, parse_positive, parse_vector
 from ._spec import ModelSpec
@@ -141,7 +142,42 @@ def model_spec(args) -> ModelSpec:
     return resolve_model(args, MODELS)
 
 
-def closed_loop_from_args(args, *, kp=None, ki=None, kd=None):
+def parameter_ranges_from_args(args, spec) -> tuple:
+    """``(ranges, builder)``: the uncertain parameters (``--inertia`` ranges, ``--param``) and the model's builder.
+
+    ``ranges`` maps builder keywords to ``(lo, hi)`` (empty when every value is fixed); fixed ``--param``
+    values are applied by `closed_loop_from_args`.
+    """
+    from .. import models
+    from ._ranges import RANGE_MODELS, check_builder_keywords, parameter_ranges
+
+    given = parameter_ranges(args, spec.name, spec.source)
+    if not given:
+        return {}, None
+    builder = getattr(models, RANGE_MODELS[spec.name])
+    check_builder_keywords(given, builder, spec.name)
+    return {k: v for k, v in given.items() if isinstance(v, tuple)}, builder
+
+
+def _nominal_system(args, spec, allow_ranges):
+    """The model built with its fixed and nominal parameter values (None: no --param and no range given)."""
+    from ._ranges import nominal_value, parameter_ranges
+
+    given = parameter_ranges(args, spec.name, spec.source)
+    if not (getattr(args, "param", None) or any(isinstance(v, tuple) for v in given.values())):
+        return None  # plain --inertia numbers (or nothing): the model's own build
+    ranges, builder = parameter_ranges_from_args(args, spec)
+    if ranges and not allow_ranges:
+        raise OptionError(
+            f"parameter ranges ({', '.join(f'{k}={a:g}:{b:g}' for k, (a, b) in ranges.items())}) are supported "
+            "by pbctune certify (the robust certificate); give single values to this command."
+        )
+    defaults = builder().params
+    kw = {k: nominal_value(defaults[k], *v) if isinstance(v, tuple) else float(v) for k, v in given.items()}
+    return builder(**kw)
+
+
+def closed_loop_from_args(args, *, kp=None, ki=None, kd=None, allow_ranges=False):
     """Build ``(spec, system, closed_loop)`` from parsed options (explicit gains override them).
 
     Models that are not built in (``spec.q_star``/``spec.kp`` None) take q* and
@@ -153,7 +189,9 @@ def closed_loop_from_args(args, *, kp=None, ki=None, kd=None):
 
     spec = model_spec(args)
     _check_model_options(args, spec)  # options the model would ignore: an error (cli/_options.py, issue 11)
-    system = spec.build(args)
+    system = _nominal_system(args, spec, allow_ranges)  # --param / --inertia ranges (cli/_ranges.py)
+    if system is None:
+        system = spec.build(args)
     n = system.n
     q_star = parse_vector(getattr(args, "q_star", None), n, "--q-star")
     if q_star is None:
