@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 import pbctune
-from pbctune.cli._model_source import default_gains, default_pose
+from pbctune import default_gains, default_pose
 
 P = dict(m1=1.3, m2=0.8, l1=0.6, c1=0.25, c2=0.2, I1=0.021, I2=0.012)
 
