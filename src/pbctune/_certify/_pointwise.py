@@ -120,34 +120,34 @@ def rates_at(fam, x, eps):
     return lam, -Sdot / (2.0 * lyap.S(x, geo=geo))
 
 
+#: Block of `_mu_block`: matrices per call and values of eps per call. Every stack and every eps vector is
+#: cut into blocks of exactly this shape (the last ones padded), so one compiled program per n serves the grid,
+#: the bisection on the active set and the exact evaluations alike (each new shape cost a 6 s compile).
+_MU_MATRICES, _MU_EPS = 1024, 16
+
+
 @eqx.filter_jit
-def _mu_values(P0, P1, eps):
-    """``lambda_min(P0_k + eps_j P1_k)`` for all samples ``k`` and values ``eps_j``: shape (len(eps), k)."""
+def _mu_block(P0, P1, eps):
+    """``lambda_min(P0_k + eps_j P1_k)`` for a block of matrices and of eps values: shape (len(eps), k)."""
     return jax.vmap(lambda e: jax.vmap(sym_eig_min)(P0 + e * P1))(eps)
 
 
-def _pad512(P0, P1):
-    """Both stacks padded to a multiple of 512 matrices, and the real count."""
-    size = -(-len(P0) // 512) * 512
-    P0, k = pad_rows(P0, size)
-    P1, _ = pad_rows(P1, size)
-    return P0, P1, k
-
-
 def min_eig_values(P0, P1, eps):
-    """``lambda_min(P0_k + eps_j P1_k)`` for all ``j, k``: shape (len(eps), k) (padded like `min_eig_over`)."""
-    P0, P1, k = _pad512(P0, P1)
-    return np.asarray(_mu_values(jnp.asarray(P0), jnp.asarray(P1), jnp.atleast_1d(jnp.asarray(eps))))[:, :k]
+    """``lambda_min(P0_k + eps_j P1_k)`` for all ``j, k``: shape (len(eps), k), in fixed-shape blocks."""
+    P0, P1 = np.asarray(P0, dtype=np.float64), np.asarray(P1, dtype=np.float64)
+    eps = np.atleast_1d(np.asarray(eps, dtype=np.float64))
+    out = np.empty((len(eps), len(P0)))
+    for j0, eb, ne in chunks(eps, _MU_EPS):
+        ej = jnp.asarray(eb)
+        for k0, b0, nk in chunks(P0, _MU_MATRICES):
+            b1, _ = pad_rows(P1[k0 : k0 + _MU_MATRICES], _MU_MATRICES)
+            out[j0 : j0 + ne, k0 : k0 + nk] = np.asarray(_mu_block(jnp.asarray(b0), jnp.asarray(b1), ej))[:ne, :nk]
+    return out
 
 
 def min_eig_over(P0, P1, eps):
-    """``min_k lambda_min(P0_k + eps_j P1_k)`` for each ``eps_j`` (jitted; numpy in and out).
-
-    The stack is padded (repeating its last matrix) to a multiple of 512 so
-    that stacks of similar size share one compiled program.
-    """
-    P0, P1, _ = _pad512(P0, P1)
-    return np.asarray(_mu_values(jnp.asarray(P0), jnp.asarray(P1), jnp.atleast_1d(jnp.asarray(eps)))).min(axis=1)
+    """``min_k lambda_min(P0_k + eps_j P1_k)`` for each ``eps_j`` (jitted, fixed-shape blocks; numpy in and out)."""
+    return min_eig_values(P0, P1, eps).min(axis=1)
 
 
 @eqx.filter_jit
