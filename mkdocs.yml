@@ -53,6 +53,7 @@ nav:
       - Certify your URDF: howto/urdf.md
       - Your own model: howto/own-model.md
       - Tune for a rate: howto/tune.md
+      - Uncertain parameters: howto/uncertain.md
       - Read a certificate: howto/read-certificate.md
       - IDA-PBC for an underactuated system: howto/ida-pbc.md
       - Warm starts and progress: howto/warm-starts.md

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -127,14 +128,16 @@ def test_sharp_rate_is_min_of_minus_Sdot_over_2S_on_the_sublevel_set(certs):
     assert c.sharp.rate == pytest.approx(attained, rel=1e-9)
 
 
-@pytest.mark.parametrize("kind", ["phi", "constant", "ATK"])
+@pytest.mark.parametrize(
+    "kind", ["phi", pytest.param("constant", marks=pytest.mark.slow), pytest.param("ATK", marks=pytest.mark.slow)]
+)
 def test_local_hessians_equal_autodiff(pera, kind):
     """The exact local quadratic forms (from the linearization) equal 4th-order autodiff of S, Sdot."""
     cl = pb.pid_pbc(pera, [5, 15, 20], [200, 250, 350], [[0.3, 0.1, 0], [0.1, 1, 0], [0, 0, 2]], q_star=PERA_Q_STAR)
     fam = LyapunovFamily(canonical_form(cl), kind)
     fast = hessians_at_origin(fam)
-    with jax.disable_jit():
-        slow = [np.asarray(h) for h in fam.hessians_at_origin()]
+    # 4th-order autodiff through the Cholesky factor, as one compiled program (the family is its argument)
+    slow = [np.asarray(h) for h in eqx.filter_jit(lambda f: f.hessians_at_origin())(fam)]
     for a, b in zip(fast, slow):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.abs(b).max()))
 
@@ -213,7 +216,7 @@ def test_region_type_checked(pera):
 
 
 # ------------------------------------------------------------------ IDA-PBC (Prop. 3, Section 3.4)
-@pytest.mark.parametrize("which", ["iwp", "ball_and_beam"])
+@pytest.mark.parametrize("which", ["iwp", pytest.param("ball_and_beam", marks=pytest.mark.slow)])
 def test_ida_pbc_with_natural_damping_is_certified(which):
     from pbctune.models import ball_and_beam, ball_and_beam_ida_pbc, inertia_wheel_pendulum, iwp_ida_pbc
 

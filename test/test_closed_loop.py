@@ -70,13 +70,17 @@ def _evaluate(case):
 _RESULTS: dict = {}
 
 
+#: Proposition 2 in the default suite: one case per model and law family; the others run in the slow job.
+_PROP2_DEFAULT = ("pera-21", "pelican-35", "flex-21")
+
+
 def _results(case):
     if case not in _RESULTS:
         _RESULTS[case] = _evaluate(case)
     return _RESULTS[case]
 
 
-@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("case", [c if c in _PROP2_DEFAULT else pytest.param(c, marks=pytest.mark.slow) for c in LOOPS])
 def test_proposition2_plant_equals_target_form(case):
     for kdname, r in _results(case).items():
         assert np.all(np.isfinite(r["plant"]))

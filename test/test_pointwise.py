@@ -57,9 +57,10 @@ def test_pointwise_rates_match_lyapunov_definitions():
     lam, rate = pb.pointwise_rates(cl, X, eps, chunk=128)
     cf = canonical_form(cl)
     lyap = Lyapunov(cf, eps, "AT")
-    xc = jax.vmap(cf.to_canonical)(jnp.asarray(X))
-    lam2 = np.asarray(jax.vmap(lambda x: jnp.linalg.eigvalsh(lyap.Upsilon_sym(x))[0])(xc))
-    r2 = np.asarray(jax.vmap(lambda x: -lyap.Sdot_autodiff(x) / (2 * lyap.S(x)))(xc))
+    # the reference: LAPACK eigenvalues and autodiff Sdot, one jitted program (eager vmap dispatches op by op)
+    xc = jax.jit(jax.vmap(cf.to_canonical))(jnp.asarray(X))
+    lam2 = np.asarray(jax.jit(jax.vmap(lambda x: jnp.linalg.eigvalsh(lyap.Upsilon_sym(x))[0]))(xc))
+    r2 = np.asarray(jax.jit(jax.vmap(lambda x: -lyap.Sdot_autodiff(x) / (2 * lyap.S(x))))(xc))
     np.testing.assert_allclose(lam, lam2, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(rate, r2, rtol=1e-9)
     # canonical input gives the same numbers

@@ -1,7 +1,8 @@
 """The pipeline at full size on URDF arms: PID-PBC with gravity compensation (35), simulate, certify.
 
-UR5 (6 DoF) runs in the default suite with reduced sample counts; the Panda
-(7 DoF) and the command line on both run in the slow job.
+Both arms (UR5, 6 DoF, with reduced sample counts; Panda, 7 DoF) and the command line on both run in
+the slow job: a full-size arm certificate costs minutes on 2 cores. The default suite covers URDF
+models with the small arms of test_urdf.py and test_own_robot.py.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ def _pipeline(name, n_samples, n_verify):
     return cert
 
 
+@pytest.mark.slow
 def test_ur5_pipeline():
     cert = _pipeline("ur5", 1024, 2048)
     assert cert.canonical.n == 6

@@ -162,9 +162,7 @@ def test_robust_input_errors():
 
 
 def test_cli_certify_with_a_parameter_range(capsys):
-    rc = main(
-        ["certify", "--model", "pendulum", "--param", "m=0.7:1.6", "--json", "--no-simulate", "--samples", "512"]
-    )
+    rc = main(["certify", "--model", "pendulum", "--param", "m=0.7:1.6", "--json", "--no-simulate", "--samples", "512"])
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
     assert {"true_local_rate", "sharp_rate", "parameter_box", "worst_steady_state_error"} <= set(d)

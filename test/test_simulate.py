@@ -50,7 +50,13 @@ FAST_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(FAST_CASES))
+#: Cases of the default suite (one per model and law family); the others run in the slow job.
+_FAST_DEFAULT = ("pera-21", "pelican-35", "flex-21")
+
+
+@pytest.mark.parametrize(
+    "case", [c if c in _FAST_DEFAULT else pytest.param(c, marks=pytest.mark.slow) for c in FAST_CASES]
+)
 def test_fast_field_equals_plant_field_and_target_form(case):
     kds = {"pera": [None, KD_DIAG, KD_FULL], "pelican": [None, [0.2, 0.5], PELICAN_KD_FULL], "flex": [None, 0.7]}
     for kd in kds[case.split("-")[0]]:

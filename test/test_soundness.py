@@ -167,6 +167,7 @@ def test_proof_fixed_example_slow():
     _proof_checks(cert, budget_s=300, seed=10)
 
 
+@pytest.mark.slow
 @settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(k=st.just(0), seed=st.integers(0, 2**31 - 1), full=st.booleans(), with_kd=st.booleans())
 def test_soundness_random_gains(k, seed, full, with_kd):

@@ -267,6 +267,7 @@ def test_full_symmetric_gains(s1):
         assert np.allclose(K, K.T) and np.linalg.eigvalsh(K).min() >= -1e-12
 
 
+@pytest.mark.slow  # the CLI test test_cli_tune_json_and_infeasible covers the same path in the default suite
 def test_infeasible_target_reports_the_best_reachable_rate(arm, s1):
     res = synthesize(s1, 15.0, certified=False, bounds={"kp": (0.0, 1.0)}, simulate=False, certify_kw=_REDUCED_CERTIFY)
     assert not res.feasible

@@ -23,6 +23,15 @@ def default_pose(system) -> list:
     ``params["q_star"]`` if the model gives one; else, per joint, the midpoint
     of ``params["q_lower"]``, ``params["q_upper"]`` where both are finite, and
     0 where they are not (continuous joints, models without limits).
+
+    Parameters
+    ----------
+    system : MechanicalSystem
+
+    Returns
+    -------
+    list of float
+        ``q*``, length ``n``.
     """
     n = system.n
     given = system.params.get("q_star")
@@ -41,7 +50,7 @@ def _midpoints(lo, hi) -> np.ndarray:
     return 0.5 * (np.where(fin, lo, 0.0) + np.where(fin, hi, 0.0))
 
 
-def default_gains(system, q_star, gravity_compensation: bool, omega: float = RULE_OMEGA):
+def default_gains(system, q_star, gravity_compensation: bool, omega: float = RULE_OMEGA) -> tuple:
     """The default gains of a model that is not built in: ``(kp, ki, kd)`` diagonals (lists of m floats).
 
     Per joint critically damped at ``omega`` with the joint's own inertia
@@ -50,6 +59,21 @@ def default_gains(system, q_star, gravity_compensation: bool, omega: float = RUL
     (23), ``hess U(q*) + G K_I G^T > 0``, holds; ``K_D = 0``. For an
     underactuated ``G`` the inertia seen by input ``j`` is ``(G^T M G)_jj``.
     ``params["kp"]``, ``["ki"]``, ``["kd"]`` of the model, where given, are used instead.
+
+    Parameters
+    ----------
+    system : MechanicalSystem
+    q_star : array_like, shape (n,)
+        The equilibrium the gains are designed for.
+    gravity_compensation : bool
+        The law (35) (no Hessian term) instead of (21).
+    omega : float
+        Natural frequency of the rule, rad/s (default `RULE_OMEGA`).
+
+    Returns
+    -------
+    (list, list, list)
+        The diagonals of ``K_P``, ``K_I``, ``K_D`` (m floats each).
     """
     import jax.numpy as jnp
 
