@@ -297,6 +297,9 @@ def test_robot_import_error_message(monkeypatch):
 
     monkeypatch.setitem(sys.modules, "example_robot_data", None)
     monkeypatch.setitem(sys.modules, "example_robot_data.robots_loader", None)
+    # the discovered robots are cached per process: start without, and restore the cache afterwards (without this,
+    # the empty discovery of this test would stay for the later tests of the same process)
+    monkeypatch.setattr(_robots, "_DISCOVERED", None)
 
     def missing(name):
         raise metadata.PackageNotFoundError(name)
