@@ -168,6 +168,7 @@ def test_cli_certify_with_a_parameter_range(capsys):
     assert {"true_local_rate", "sharp_rate", "parameter_box", "worst_steady_state_error"} <= set(d)
     assert d["certified_rate"] <= d["worst_true_local_rate"]
     assert d["parameter_box"]["m"]["nominal"] == 1.0
+    assert d["model_parameters"]["m"] == pytest.approx(1.0, rel=1e-12)  # the other keys: the nominal certificate
 
 
 @pytest.mark.parametrize(

@@ -128,7 +128,8 @@ class RobustCertificate:
     def nominal_certificate(self):
         """The certificate at the nominal parameters (None if the nominal point is outside the box)."""
         for p in self.certified:
-            if np.allclose([p.theta[k] for k in self.box.names], self.box.nominal, rtol=0, atol=0):
+            # the unit-cube round trip lo + u (hi - lo) may move the nominal value by an ulp
+            if np.allclose([p.theta[k] for k in self.box.names], self.box.nominal, rtol=1e-12, atol=0):
                 return p.certificate
         return None
 
