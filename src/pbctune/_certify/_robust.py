@@ -172,8 +172,9 @@ def robust_certify(
     u_nom = np.where(width > 0, (box.nominal - box.lo) / np.where(width > 0, width, 1.0), 0.0)
 
     # 1-2. the screen
+    nominal_inside = box.contains(dict(zip(box.names, box.nominal)))
     screen = [np.asarray(v, dtype=float) for v in box.vertices()] + [np.full(k, 0.5)]
-    if box.contains(dict(zip(box.names, box.nominal))):
+    if nominal_inside:
         screen.append(u_nom)
     if n_screen and not box.degenerate:
         screen += list(qmc.Sobol(k, scramble=True, seed=seed).random(n_screen))  # pyright: ignore[reportCallIssue]
@@ -196,7 +197,7 @@ def robust_certify(
     # 4. certificates at the critical points
     chosen, seen = [], set()
     corners = sorted((at(v) for v in box.vertices()), key=lambda p: p.true_local_rate)
-    for p in [worst_rate, worst_err, at(u_nom) if box.contains(dict(zip(box.names, box.nominal))) else None, *corners]:
+    for p in [worst_rate, worst_err, at(u_nom) if nominal_inside else None, *corners]:
         if p is None or p.key in seen or len(chosen) >= max_certified:
             continue
         seen.add(p.key)

@@ -142,12 +142,8 @@ def model_spec(args) -> ModelSpec:
     return resolve_model(args, MODELS)
 
 
-def parameter_ranges_from_args(args, spec) -> tuple:
-    """``(ranges, builder)``: the uncertain parameters (``--inertia`` ranges, ``--param``) and the model's builder.
-
-    ``ranges`` maps builder keywords to ``(lo, hi)`` (empty when every value is fixed); fixed ``--param``
-    values are applied by `closed_loop_from_args`.
-    """
+def _given_parameters(args, spec) -> tuple:
+    """``(given, builder)``: ``--inertia`` / ``--param`` values and ranges by builder keyword, and the builder."""
     from .. import models
     from ._ranges import RANGE_MODELS, check_builder_keywords, parameter_ranges
 
@@ -156,17 +152,27 @@ def parameter_ranges_from_args(args, spec) -> tuple:
         return {}, None
     builder = getattr(models, RANGE_MODELS[spec.name])
     check_builder_keywords(given, builder, spec.name)
+    return given, builder
+
+
+def parameter_ranges_from_args(args, spec) -> tuple:
+    """``(ranges, builder)``: the uncertain parameters (``--inertia`` ranges, ``--param``) and the model's builder.
+
+    ``ranges`` maps builder keywords to ``(lo, hi)`` (empty when every value is fixed); fixed ``--param``
+    values are applied by `closed_loop_from_args`.
+    """
+    given, builder = _given_parameters(args, spec)
     return {k: v for k, v in given.items() if isinstance(v, tuple)}, builder
 
 
 def _nominal_system(args, spec, allow_ranges):
     """The model built with its fixed and nominal parameter values (None: no --param and no range given)."""
-    from ._ranges import nominal_value, parameter_ranges
+    from ._ranges import nominal_value
 
-    given = parameter_ranges(args, spec.name, spec.source)
-    if not (getattr(args, "param", None) or any(isinstance(v, tuple) for v in given.values())):
+    given, builder = _given_parameters(args, spec)
+    ranges = {k: v for k, v in given.items() if isinstance(v, tuple)}
+    if not (getattr(args, "param", None) or ranges):
         return None  # plain --inertia numbers (or nothing): the model's own build
-    ranges, builder = parameter_ranges_from_args(args, spec)
     if ranges and not allow_ranges:
         raise OptionError(
             f"parameter ranges ({', '.join(f'{k}={a:g}:{b:g}' for k, (a, b) in ranges.items())}) are supported "
