@@ -446,3 +446,28 @@ def test_certificate_summary_says_not_computed_for_skipped_rates():
     for name in ("optimized", "empirical", "proven"):
         line = next(ln for ln in text.splitlines() if ln.startswith(name))
         assert "not computed" in line and "certified" not in line, line
+
+
+def test_empirical_check_retries_with_the_i_controller_then_names_the_remedy(monkeypatch):
+    """A failed simulation is retried once with the I step-size controller; a second failure says what to do."""
+    from pbctune._simulate import _simulate as simmod
+
+    real, calls = simmod.simulate, []
+
+    def flaky(*args, fail_always=False, **kw):
+        calls.append({k: kw.get(k) for k in ("pcoeff", "icoeff", "max_steps")})
+        if len(calls) == 1 or fail_always:
+            raise pb.PbcError("max_steps reached")
+        return real(*args, **kw)
+
+    cl = pb.pid_pbc(pb.models.pendulum(), 1.0, 10.0, q_star=[0.5])
+    monkeypatch.setattr(simmod, "simulate", flaky)
+    cert = pb.certify(cl, n_samples=256, n_boundary=128, n_verify=512)
+    assert calls == [
+        {"pcoeff": None, "icoeff": None, "max_steps": 200_000},
+        {"pcoeff": 0.0, "icoeff": 1.0, "max_steps": 400_000},
+    ]
+    assert np.isfinite(cert.empirical_rate) and cert.simulation is not None
+    monkeypatch.setattr(simmod, "simulate", lambda *a, **kw: flaky(*a, fail_always=True, **kw))
+    with pytest.raises(pb.PbcError, match=r"empirical=False"):
+        pb.certify(cl, n_samples=256, n_boundary=128, n_verify=512)

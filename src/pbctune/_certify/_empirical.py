@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .._errors import PbcError
@@ -32,20 +34,12 @@ def _empirical(cert, n_traj, seed, say):
     bar = say.counter("simulated trajectories") if hasattr(say, "counter") else None
     if bar is not None:
         bar(0, len(x0))  # starts the clock: the batches report as they finish
-    try:
-        sim = simulate(
-            cert.closed_loop,
-            x0,
-            t_final,
-            n_points=801,
-            rtol=rtol,
-            atol=atol,
-            solver="kvaerno5",
-            max_steps=200_000,
-            progress=bar or False,
-        )
-    except PbcError as first:
-        say(f"simulation failed ({first}); retrying with the I step-size controller")
+    # the default PI step control first; the plain I controller (twice the step budget) if it fails
+    attempts: tuple[dict[str, Any], ...] = (
+        {"max_steps": 200_000},
+        {"pcoeff": 0.0, "icoeff": 1.0, "max_steps": 400_000},
+    )
+    for i, step_control in enumerate(attempts):
         try:
             sim = simulate(
                 cert.closed_loop,
@@ -55,12 +49,14 @@ def _empirical(cert, n_traj, seed, say):
                 rtol=rtol,
                 atol=atol,
                 solver="kvaerno5",
-                pcoeff=0.0,
-                icoeff=1.0,
-                max_steps=400_000,
                 progress=bar or False,
+                **step_control,
             )
+            break
         except PbcError as exc:
+            if i + 1 < len(attempts):
+                say(f"simulation failed ({exc}); retrying with the I step-size controller")
+                continue
             raise PbcError(
                 f"the empirical check of the certificate could not simulate the closed loop: {exc} "
                 "The certificate itself does not depend on it: call certify(..., empirical=False) to "
