@@ -79,7 +79,8 @@ class MechanicalSystem(eqx.Module):
         Fast ``(q, qdot) -> (b, Mdot qdot)`` with ``b_i = qdot^T (dM/dq_i) qdot / 2``
         (so ``grad_q H = grad U - b`` at ``qdot = M^-1 p``), e.g. by recursive
         Newton-Euler (`from_urdf` provides one). It must equal what autodiff of
-        ``M`` gives; default: a forward-mode Jacobian of ``M``.
+        ``M`` gives; default: a forward-mode Jacobian of ``M``. With ``theta``,
+        ``kinetic_terms(q, qdot, theta)``.
 
     Raises
     ------
@@ -263,7 +264,7 @@ class MechanicalSystem(eqx.Module):
         models), else by one forward-mode Jacobian of ``M``.
         """
         if self.KT_fn is not None:
-            return self.KT_fn(q, qd)
+            return self.KT_fn(q, qd, self.theta) if self.theta_names else self.KT_fn(q, qd)
         dM = jax.jacfwd(self.M)(q)  # dM[a, b, i] = d M_ab / d q_i
         return 0.5 * jnp.einsum("a,abi,b->i", qd, dM, qd), jnp.einsum("abi,i,b->a", dM, qd, qd)
 

@@ -21,6 +21,8 @@ MODEL_OPTION_FLAGS = {
     "kv": "--kv",
     "damping": "--damping",
     "param": "--param",
+    "payload": "--payload",
+    "payload_link": "--payload-link",
 }
 _PID = ("q_star", "kp", "ki", "kd", "gravity_compensation")
 _IDA = ("kv", "damping")
@@ -30,8 +32,8 @@ MODEL_OPTIONS = {
     "pera": _PID + ("inertia", "param"),
     "pendulum": _PID + ("param",),
     "pelican": _PID + ("param",),
-    "panda": _PID,
-    "ur5": _PID,
+    "panda": _PID + ("payload", "payload_link"),
+    "ur5": _PID + ("payload", "payload_link"),
     "iwp": _IDA,
     "ball_and_beam": _IDA,
 }
@@ -43,7 +45,10 @@ def applicable_options(spec) -> tuple:
     """The dests of `MODEL_OPTION_FLAGS` that model ``spec`` (a `ModelSpec`) honours."""
     if getattr(spec, "source", "built-in") == "built-in" and spec.name in MODEL_OPTIONS:
         return MODEL_OPTIONS[spec.name]
-    return CONTROLLER_OPTIONS.get(spec.controller, _PID)
+    base = CONTROLLER_OPTIONS.get(spec.controller, _PID)
+    if getattr(spec, "urdf", None) is not None:  # --urdf FILE, robot:NAME: a payload can be attached
+        return base + ("payload", "payload_link")
+    return base
 
 
 def check_model_options(args, spec) -> None:

@@ -301,8 +301,8 @@ def _call_factory(text: str):
 
 
 # ---------------------------------------------------------------------------------------------- resolution
-def _rule_spec(name, build, description, source) -> ModelSpec:
-    return ModelSpec(name, build, None, description=description, source=source)
+def _rule_spec(name, build, description, source, urdf=None) -> ModelSpec:
+    return ModelSpec(name, build, None, description=description, source=source, urdf=urdf)
 
 
 def resolve_model(args, builtins: dict) -> ModelSpec:
@@ -327,20 +327,20 @@ def resolve_model(args, builtins: dict) -> ModelSpec:
     if urdf is not None:
         from ..models import from_urdf
 
-        def build_urdf(a, _p=urdf):
-            return from_urdf(_p, **_urdf_kw(a))
+        def build_urdf(a, _p=urdf, **kw):
+            return from_urdf(_p, **_urdf_kw(a), **kw)
 
         stem = os.path.splitext(os.path.basename(str(urdf)))[0]
-        return _rule_spec("urdf_" + _safe(stem), build_urdf, f"URDF {urdf}", "urdf")
+        return _rule_spec("urdf_" + _safe(stem), build_urdf, f"URDF {urdf}", "urdf", urdf=build_urdf)
     model = "pera" if model is None else str(model)
     if model.startswith("robot:"):
         name = model[len("robot:") :]
         from ..models import robot
 
-        def build(a, _n=name):
-            return robot(_n, **_urdf_kw(a))
+        def build(a, _n=name, **kw):
+            return robot(_n, **_urdf_kw(a), **kw)
 
-        return _rule_spec("robot_" + _safe(name), build, f"{name} from example-robot-data", "robot")
+        return _rule_spec("robot_" + _safe(name), build, f"{name} from example-robot-data", "robot", urdf=build)
     used = [k for k in _URDF_ONLY if getattr(args, k, None) not in (None, False)]
     if used:
         opts = ", ".join("--" + k.replace("_", "-") for k in used)

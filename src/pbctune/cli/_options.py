@@ -27,6 +27,19 @@ def add_model_arguments(p, *, gains=True):
         help="pera, pendulum, pelican: a model parameter's value or range, repeatable (e.g. m2=0.8:1.5); "
         "ranges: pbctune certify only",
     )
+    p.add_argument(
+        "--payload",
+        metavar="KG|lo:hi",
+        help="URDF arms (--urdf, robot:NAME, panda, ur5): a point-mass payload in kg at the last joint's link "
+        "(or --payload-link); a range lo:hi is an uncertain payload (pbctune certify: the robust certificate, "
+        "the controller designed with 0 kg if in the range, else the midpoint)",
+    )
+    p.add_argument(
+        "--payload-link",
+        dest="payload_link",
+        metavar="LINK",
+        help="URDF arms: the link that holds the --payload, at its frame's origin (default the last joint's link)",
+    )
     if gains:
         p.add_argument("--kp", help="K_P: comma list (diagonal) or JSON symmetric matrix")
         p.add_argument("--ki", help="K_I: comma list (diagonal) or JSON symmetric matrix")

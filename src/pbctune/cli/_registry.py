@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._errors import OptionError
+from .._errors import InputError, OptionError
 from .._paper._section5 import PERA_GAIN_SETS, PERA_Q_STAR
 from .._util._parse import parse_gain, parse_positive, parse_vector
 from ._spec import ModelSpec
@@ -38,6 +38,15 @@ def _robot(name):
         from ..models import robot
 
         return robot(name)
+
+    return build
+
+
+def _robot_urdf(name):
+    def build(args, **kw):
+        from ..models import robot
+
+        return robot(name, **kw)
 
     return build
 
@@ -104,6 +113,7 @@ MODELS = {
         kd=[0.0] * 7,
         gravity_compensation=True,
         description="Franka Emika Panda, 7 DoF (URDF, needs pbctune[robots])",
+        urdf=_robot_urdf("panda"),
     ),
     "ur5": ModelSpec(
         "ur5",
@@ -114,6 +124,7 @@ MODELS = {
         kd=[0.0] * 6,
         gravity_compensation=True,
         description="Universal Robots UR5, 6 DoF (URDF, needs pbctune[robots])",
+        urdf=_robot_urdf("ur5"),
     ),
     "iwp": ModelSpec(
         "iwp",
@@ -148,11 +159,42 @@ def _given_parameters(args, spec) -> tuple:
     from ._ranges import RANGE_MODELS, check_builder_keywords, parameter_ranges
 
     given = parameter_ranges(args, spec.name, spec.source)
+    if getattr(args, "payload", None) is not None or getattr(args, "payload_link", None) is not None:
+        return _payload_parameter(args, spec), _PayloadBuilder(spec, args)
     if not given:
         return {}, None
     builder = getattr(models, RANGE_MODELS[spec.name])
     check_builder_keywords(given, builder, spec.name)
     return given, builder
+
+
+def _payload_parameter(args, spec) -> dict:
+    """``{"payload": kg or (lo, hi)}`` from ``--payload`` (URDF arms)."""
+    from ._ranges import parse_entry
+
+    if spec.urdf is None:  # check_model_options refused it already; kept for library callers
+        raise OptionError(f"--payload applies to URDF arms (--urdf, robot:NAME, panda, ur5), not to {spec.name!r}.")
+    text = getattr(args, "payload", None)
+    if text is None:
+        raise OptionError(
+            f"--payload-link {args.payload_link!r} names where a payload sits; give its mass too (--payload KG)."
+        )
+    v = parse_entry(text, "--payload")
+    if min(v if isinstance(v, tuple) else (v,)) < 0:
+        raise InputError(f"--payload: {text!r} must be a mass >= 0 kg (e.g. 0:3).")
+    return {"payload": v}
+
+
+class _PayloadBuilder:
+    """``builder(payload=0.0)``: the URDF arm of the command line with a payload of that mass (kg)."""
+
+    def __init__(self, spec, args):
+        self.spec, self.args = spec, args
+        self.__name__ = spec.name
+
+    def __call__(self, payload: float = 0.0):
+        link = getattr(self.args, "payload_link", None)
+        return self.spec.urdf(self.args, payload=payload, payload_link=link)
 
 
 def parameter_ranges_from_args(args, spec) -> tuple:
@@ -171,7 +213,7 @@ def _nominal_system(args, spec, allow_ranges):
 
     given, builder = _given_parameters(args, spec)
     ranges = {k: v for k, v in given.items() if isinstance(v, tuple)}
-    if not (getattr(args, "param", None) or ranges):
+    if not (getattr(args, "param", None) or "payload" in given or ranges):
         return None  # plain --inertia numbers (or nothing): the model's own build
     if ranges and not allow_ranges:
         raise OptionError(

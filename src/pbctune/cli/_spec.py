@@ -28,6 +28,9 @@ class ModelSpec:
     description : str
     source : {"built-in", "urdf", "robot", "factory"}
         Where the model comes from (``--model NAME``, ``--urdf``, ``--model robot:NAME``, ``--model file.py:f``).
+    urdf : callable or None
+        URDF arms: ``urdf(args, **kw) -> MechanicalSystem`` with more `pbctune.models.from_urdf`
+        keywords (``payload``, ``payload_link``); None for other models.
     """
 
     name: str
@@ -42,3 +45,4 @@ class ModelSpec:
     description: str = ""
     params: Callable = field(default=lambda: {})
     source: str = "built-in"
+    urdf: Optional[Callable] = None

@@ -58,13 +58,17 @@ def _anc(anc, X):
     return (anc[:, :, None] * X[None, :, :]).sum(1)
 
 
-def make_rnea(fk, tree, gravity, anc, is_rev, mv):
-    """Return ``(kinematics, rnea, kinetic_terms)`` for the static tree.
+def make_rnea(fk, bodies, tree, gravity, anc, is_rev, mv):
+    """Return ``(kinematics, rnea, kinetic_terms)`` for the static tree, as functions of ``(..., theta)``.
 
     Parameters
     ----------
     fk : callable
         ``q -> (R (n,3,3), p (n,3))`` world poses of the body frames.
+    bodies : callable
+        ``(R, p, theta) -> (m (n,), h (n,3), I_O (n,3,3))``: body masses, first
+        moments and inertias about the world origin (world axes); ``theta`` holds
+        the model's varying parameters (a payload mass), possibly none.
     tree : _Tree
     gravity : ndarray (3,)
     anc : ndarray (n, n)
@@ -73,29 +77,20 @@ def make_rnea(fk, tree, gravity, anc, is_rev, mv):
     mv : callable
         Batched matrix-vector product over the last axes.
     """
-    mass = np.asarray(tree.mass, dtype=np.float64)
-    com_b = np.asarray(tree.com, dtype=np.float64)
-    inertia_b = np.asarray(tree.inertia, dtype=np.float64)
     g = np.asarray(gravity, dtype=np.float64)
-    eye = np.eye(3)
 
-    def kinematics(q):
+    def kinematics(q, theta):
         """Motion subspaces ``(w, s)`` and body inertias ``(m, h, I_O)`` in the world frame."""
         R, p = fk(q)
         a = mv(R, tree.axis)
         w = a * is_rev[:, None]
         s = jnp.where(is_rev[:, None], jnp.cross(p, a), a)
-        c = p + mv(R, com_b)
-        h = mass[:, None] * c
-        RI = (R[..., :, :, None] * inertia_b[:, None, :, :]).sum(-2)
-        Ic = (RI[..., :, :, None] * jnp.swapaxes(R, -1, -2)[..., None, :, :]).sum(-2)
-        cc = (c * c).sum(-1)
-        Io = Ic + mass[:, None, None] * (cc[:, None, None] * eye - c[:, :, None] * c[:, None, :])
-        return w, s, h, Io
+        m, h, Io = bodies(R, p, theta)
+        return w, s, m, h, Io
 
-    def _momentum(h, Io, Vw, Vv):
+    def _momentum(m, h, Io, Vw, Vv):
         """Spatial momenta ``I_k V_k`` (angular about the origin, linear)."""
-        return mv(Io, Vw) + jnp.cross(h, Vv), mass[:, None] * Vv - jnp.cross(h, Vw)
+        return mv(Io, Vw) + jnp.cross(h, Vv), m[:, None] * Vv - jnp.cross(h, Vw)
 
     def _velocities(w, s, qd):
         Vw, Vv = _anc_t(anc, w * qd[:, None]), _anc_t(anc, s * qd[:, None])
@@ -104,34 +99,34 @@ def make_rnea(fk, tree, gravity, anc, is_rev, mv):
         ds = jnp.cross(Vw, s) + jnp.cross(Vv, w)
         return Vw, Vv, dw, ds
 
-    def _torques(w, s, h, Io, Vw, Vv, Aw, Av):
-        Lw, Lv = _momentum(h, Io, Vw, Vv)
-        Fw, Fv = _momentum(h, Io, Aw, Av)
+    def _torques(w, s, m, h, Io, Vw, Vv, Aw, Av):
+        Lw, Lv = _momentum(m, h, Io, Vw, Vv)
+        Fw, Fv = _momentum(m, h, Io, Aw, Av)
         # f = I A + V x* (I V), with (w, v) x* (n, f) = (w x n + v x f, w x f)
         Fw = Fw + jnp.cross(Vw, Lw) + jnp.cross(Vv, Lv)
         Fv = Fv + jnp.cross(Vw, Lv)
         Cw, Cv = _anc(anc, Fw), _anc(anc, Fv)
         return (w * Cw).sum(-1) + (s * Cv).sum(-1)
 
-    def rnea(q, qd, qdd, with_gravity=True):
+    def rnea(q, qd, qdd, theta, with_gravity=True):
         """Inverse dynamics ``tau = M(q) qdd + C(q, qd) qd (+ grad U(q))``."""
-        w, s, h, Io = kinematics(q)
+        w, s, m, h, Io = kinematics(q, theta)
         Vw, Vv, dw, ds = _velocities(w, s, qd)
         Aw = _anc_t(anc, w * qdd[:, None] + dw * qd[:, None])
         Av = _anc_t(anc, s * qdd[:, None] + ds * qd[:, None])
         if with_gravity:
             Av = Av - g
-        return _torques(w, s, h, Io, Vw, Vv, Aw, Av)
+        return _torques(w, s, m, h, Io, Vw, Vv, Aw, Av)
 
-    def kinetic_terms(q, qd):
+    def kinetic_terms(q, qd, theta):
         """``(b, Mdot qd)``: ``b_i = qd^T (dM/dq_i) qd / 2`` and ``Mdot qd``, by one RNEA pass."""
-        w, s, h, Io = kinematics(q)
+        w, s, m, h, Io = kinematics(q, theta)
         Vw, Vv, dw, ds = _velocities(w, s, qd)
-        Lw, Lv = _momentum(h, Io, Vw, Vv)
+        Lw, Lv = _momentum(m, h, Io, Vw, Vv)
         b = (dw * _anc(anc, Lw)).sum(-1) + (ds * _anc(anc, Lv)).sum(-1)
         Aw = _anc_t(anc, dw * qd[:, None])
         Av = _anc_t(anc, ds * qd[:, None])
-        c = _torques(w, s, h, Io, Vw, Vv, Aw, Av)
+        c = _torques(w, s, m, h, Io, Vw, Vv, Aw, Av)
         return b, b + c
 
     return kinematics, rnea, kinetic_terms

@@ -290,8 +290,10 @@ def robot(name: str, /, **kw) -> MechanicalSystem:
         `default_locks`.
     **kw
         Passed to `from_urdf` (``locked_joints``, ``gravity``, ``name``,
-        ``damping``: the URDF joint damping as the natural damping ``D``).
-        ``locked_joints`` is merged with (and overrides) the default locks.
+        ``damping``: the URDF joint damping as the natural damping ``D``;
+        ``payload``, ``payload_link``, ``payload_offset``: a point-mass payload,
+        parametric). ``locked_joints`` is merged with (and overrides) the
+        default locks.
 
     Returns
     -------
@@ -306,14 +308,15 @@ def robot(name: str, /, **kw) -> MechanicalSystem:
         ``pip install "pbctune[robots]"``.
     ModelError
         Unknown robot name, or an invalid ``locked_joints``/``gravity``.
-    TypeError
-        A keyword other than ``locked_joints``, ``gravity``, ``name``, ``damping``.
+    InputError
+        A keyword other than those of `from_urdf` (``locked_joints``, ``gravity``, ``name``, ``damping``,
+        ``payload``, ``payload_link``, ``payload_offset``).
     """
-    unknown = set(kw) - {"locked_joints", "gravity", "name", "damping"}
+    accepted = ("locked_joints", "gravity", "name", "damping", "payload", "payload_link", "payload_offset")
+    unknown = set(kw) - set(accepted)
     if unknown:
         raise InputError(
-            f"robot() got unexpected keyword arguments {sorted(unknown)}; accepted are locked_joints, gravity, "
-            "name and damping."
+            f"robot() got unexpected keyword arguments {sorted(unknown)}; accepted are {', '.join(accepted)}."
         )
     spec = _spec(name)
     path = robot_urdf_path(name)
@@ -326,6 +329,7 @@ def robot(name: str, /, **kw) -> MechanicalSystem:
         kw.get("name") or str(name).lower(),
         extra_params={"robot": spec.display},
         damping=bool(kw.get("damping", False)),
+        payload=(kw.get("payload"), kw.get("payload_link"), kw.get("payload_offset", (0.0, 0.0, 0.0))),
     )
 
 

@@ -54,8 +54,12 @@ def _mv(A, b):
     return (A * b[..., None, :]).sum(-1)
 
 
-def _make_functions(tree: _Tree, gravity: np.ndarray):
-    """Return ``(M, U, fk)`` JAX functions of ``q`` for the static ``tree``.
+def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
+    """Return ``(M, U, fk, rnea, kinetic_terms)`` JAX functions of ``(q, theta)`` for the static ``tree``.
+
+    ``theta`` is the array of the model's varying parameters: ``[m_p]`` (the
+    payload mass, kg) when ``payload_at = (body, r)`` places a point mass at
+    ``r`` in the frame of ``body``, else an empty array that is not used.
 
     Small products are written as broadcast sums rather than ``dot`` calls:
     for 3x3 blocks XLA fuses them, which is several times faster under
@@ -78,7 +82,6 @@ def _make_functions(tree: _Tree, gravity: np.ndarray):
             anc[i, j] = 1.0
             i = parent[i]
     mass = tree.mass
-    mass_c = anc @ mass  # composite (subtree) masses: constants
     com_b = tree.com
     inertia_b = tree.inertia
     g = np.asarray(gravity, dtype=np.float64)
@@ -105,16 +108,38 @@ def _make_functions(tree: _Tree, gravity: np.ndarray):
             ps.append(p)
         return jnp.stack(Rs), jnp.stack(ps)
 
-    def M(q):
+    def first_moments(R, p, theta):
+        """Body masses ``(n,)`` and first moments ``m_k c_k`` ``(n, 3)`` in the world frame (payload included)."""
+        h = mass[:, None] * (p + _mv(R, com_b))
+        if payload_at is None:
+            return jnp.asarray(mass), h
+        k, r = payload_at
+        sel = np.eye(n)[k]
+        cp = p[k] + R[k] @ r
+        return mass + theta[0] * sel, h + theta[0] * sel[:, None] * cp
+
+    def bodies(R, p, theta):
+        """Body masses, first moments and inertias about the world origin (world axes), payload included."""
+        c = p + _mv(R, com_b)
+        Ic = _mm(_mm(R, inertia_b), jnp.swapaxes(R, -1, -2))  # about the com, world axes
+        cc = (c * c).sum(-1)
+        Io = Ic + mass[:, None, None] * (cc[:, None, None] * eye - c[:, :, None] * c[:, None, :])
+        m, h = first_moments(R, p, theta)
+        if payload_at is not None:  # a point mass: inertia m_p (|c_p|^2 I - c_p c_p^T) about the origin
+            k, r = payload_at
+            sel = np.eye(n)[k]
+            cp = p[k] + R[k] @ r
+            Ip = (cp @ cp) * eye - jnp.outer(cp, cp)
+            Io = Io + theta[0] * sel[:, None, None] * Ip
+        return m, h, Io
+
+    def M(q, theta):
         R, p = fk(q)
         a = _mv(R, tree.axis)  # joint axes in world
         w = a * is_rev[:, None]  # angular part of S_k
         v = jnp.where(is_rev[:, None], jnp.cross(p, a), a)  # linear part of S_k (Plücker, world origin)
-        c = p + _mv(R, com_b)  # body centres of mass
-        h = mass[:, None] * c  # first moments
-        Ic = _mm(_mm(R, inertia_b), jnp.swapaxes(R, -1, -2))  # about the com, world axes
-        cc = (c * c).sum(-1)
-        Io = Ic + mass[:, None, None] * (cc[:, None, None] * eye - c[:, :, None] * c[:, None, :])
+        m, h, Io = bodies(R, p, theta)
+        mass_c = anc @ m  # composite (subtree) masses
         # composite inertias of the subtrees (world frame, about the world origin)
         hC = (anc[:, :, None] * h[None]).sum(1)
         IC = (anc[:, :, None, None] * Io[None]).sum(1)
@@ -125,31 +150,34 @@ def _make_functions(tree: _Tree, gravity: np.ndarray):
         upper = anc * Gm  # Gm[i, j] = S_i^T I^c_j S_j = M_ij where i is an ancestor of (or equal to) j
         return upper + upper.T - jnp.diag(jnp.diag(Gm))
 
-    def _com_moments(q):
+    def _energy(q, theta):
         R, p = fk(q)
-        c = p + _mv(R, com_b)
-        return R, p, (mass[:, None] * c)
+        m, h = first_moments(R, p, theta)
+        return R, p, m, h, -(g * h.sum(0)).sum()
 
     @jax.custom_jvp
-    def U(q):
-        _, _, h = _com_moments(q)
-        return -(g * h.sum(0)).sum()
+    def U(q, theta):
+        return _energy(q, theta)[-1]
 
     @U.defjvp
     def _U_jvp(primals, tangents):
         # analytic gradient (the gravity torque): for a revolute joint j with world axis a_j through p_j,
         # dU/dq_j = -g . (a_j x (h^c_j - m^c_j p_j)); for a prismatic joint dU/dq_j = -m^c_j g . a_j,
-        # with h^c_j, m^c_j the first moment and mass of the subtree. Written in jnp, so it is itself
-        # differentiable (Hessians of U work by autodiff of this rule).
-        (q,), (dq,) = primals, tangents
-        R, p, h = _com_moments(q)
+        # with h^c_j, m^c_j the first moment and mass of the subtree; dU/dm_p = -g . c_p (U is linear in
+        # m_p). Written in jnp, so it is itself differentiable (Hessians of U work by autodiff of this rule).
+        (q, theta), (dq, dtheta) = primals, tangents
+        R, p, m, h, u = _energy(q, theta)
         a = _mv(R, tree.axis)
+        mass_c = anc @ m
         hC = (anc[:, :, None] * h[None]).sum(1)
         lever = jnp.where(is_rev[:, None], jnp.cross(a, hC - mass_c[:, None] * p), mass_c[:, None] * a)
-        grad = -(lever * g).sum(-1)
-        return -(g * h.sum(0)).sum(), (grad * dq).sum()
+        du = (-(lever * g).sum(-1) * dq).sum()
+        if payload_at is not None:
+            k, r = payload_at
+            du = du - (g * (p[k] + R[k] @ r)).sum() * dtheta[0]
+        return u, du
 
-    _, rnea, kinetic_terms = make_rnea(fk, tree, g, anc, is_rev, _mv)
+    _, rnea, kinetic_terms = make_rnea(fk, bodies, tree, g, anc, is_rev, _mv)
     return M, U, fk, rnea, kinetic_terms
 
 
@@ -159,36 +187,83 @@ _FUNCTION_CACHE: "OrderedDict[str, tuple]" = OrderedDict()
 _FUNCTION_CACHE_SIZE = 32
 
 
-def _tree_key(tree: _Tree, gravity: np.ndarray) -> str:
-    """Digest of everything the dynamics depend on (not names or limits)."""
+def _tree_key(tree: _Tree, gravity: np.ndarray, payload_at=None) -> str:
+    """Digest of everything the dynamics depend on (not names or limits; not the payload's mass)."""
     hsh = hashlib.sha256()
     for arr in (tree.R_fixed, tree.p_fixed, tree.axis, tree.mass, tree.com, tree.inertia, gravity):
         hsh.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     hsh.update(repr((tree.parent, tree.joint_types)).encode())
+    if payload_at is not None:
+        hsh.update(repr(int(payload_at[0])).encode())
+        hsh.update(np.ascontiguousarray(payload_at[1], dtype=np.float64).tobytes())
     return hsh.hexdigest()
 
 
-def _jitted_functions(tree: _Tree, gravity: np.ndarray):
+_NO_THETA = np.zeros(0)
+
+
+def _jitted_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
     """Jitted ``(M, U, rnea, kinetic_terms)``, shared between systems with identical dynamics.
 
-    Building the same robot twice then reuses XLA's compilation cache (the
-    jitted function objects are the same), which makes repeated `from_urdf`
-    calls cheap.
+    Without a payload they are functions of ``q`` (``rnea(q, qd, qdd)``,
+    ``kinetic_terms(q, qd)``); with one they take the parameter array
+    ``theta = [m_p]`` last. Building the same robot twice (with any payload
+    mass) then reuses XLA's compilation cache (the jitted function objects are
+    the same), which makes repeated `from_urdf` calls cheap.
     """
-    key = _tree_key(tree, gravity)
+    key = _tree_key(tree, gravity, payload_at)
     if key in _FUNCTION_CACHE:
         _FUNCTION_CACHE.move_to_end(key)
         return _FUNCTION_CACHE[key]
-    M, U, _, rnea, kt = _make_functions(tree, gravity)
-    fns = (jax.jit(M), jax.jit(U), jax.jit(rnea, static_argnames="with_gravity"), jax.jit(kt))
+    M, U, _, rnea, kt = _make_functions(tree, gravity, payload_at)
+    if payload_at is None:
+        fns = (
+            jax.jit(lambda q: M(q, _NO_THETA)),
+            jax.jit(lambda q: U(q, _NO_THETA)),
+            jax.jit(lambda q, qd, qdd, with_gravity=True: rnea(q, qd, qdd, _NO_THETA, with_gravity),
+                    static_argnames="with_gravity"),
+            jax.jit(lambda q, qd: kt(q, qd, _NO_THETA)),
+        )  # fmt: skip
+    else:
+        fns = (jax.jit(M), jax.jit(U), jax.jit(rnea, static_argnames="with_gravity"), jax.jit(kt))
     _FUNCTION_CACHE[key] = fns
     while len(_FUNCTION_CACHE) > _FUNCTION_CACHE_SIZE:
         _FUNCTION_CACHE.popitem(last=False)
     return fns
 
 
+def _payload_frame(tree: _Tree, link, offset) -> tuple:
+    """``(body, r, link)``: the body that carries the payload, its point in that body's frame, the link's name."""
+    try:
+        off = np.asarray([float(v) for v in offset], dtype=np.float64)
+    except (TypeError, ValueError):
+        off = np.full(0, np.nan)
+    if off.shape != (3,) or not np.all(np.isfinite(off)):
+        raise ModelError(f"payload_offset must be a finite 3-vector (m, in the link's frame); got {offset!r}.")
+    frames = tree.link_frames or {}
+    if link is None:
+        link = tree.body_links[-1][0]  # the child link of the last joint (the tip of a serial chain)
+    if link not in frames:
+        raise ModelError(f"payload_link {link!r} is not a link of this URDF; links are {sorted(frames)}.")
+    body, R, p = frames[link]
+    if body < 0:
+        raise ModelError(
+            f"payload_link {link!r} is fixed to the base: a payload there moves with no joint. Name a link "
+            f"carried by a joint, e.g. {tree.body_links[-1][0]!r} (the default, the last joint's link)."
+        )
+    return int(body), p + R @ off, str(link)
+
+
 def from_urdf(
-    path_or_string, *, locked_joints=None, gravity=(0.0, 0.0, -9.81), name=None, damping=False
+    path_or_string,
+    *,
+    locked_joints=None,
+    gravity=(0.0, 0.0, -9.81),
+    name=None,
+    damping=False,
+    payload=None,
+    payload_link=None,
+    payload_offset=(0.0, 0.0, 0.0),
 ) -> MechanicalSystem:
     """Build a fixed-base `MechanicalSystem` from a URDF robot description.
 
@@ -219,6 +294,20 @@ def from_urdf(
         (``<dynamics friction>``) is never modelled (it is not a smooth
         damping); it is reported in ``params["joint_friction"]`` and in the
         assumptions.
+    payload : float, optional
+        A payload of this mass (kg, >= 0) held by the arm: a point mass at
+        ``payload_offset`` in the frame of ``payload_link``. The system is then
+        parametric in ``theta = {"payload": mass}`` (`MechanicalSystem`), so
+        systems with other payload masses share every compiled program, and the
+        payload can be an uncertain parameter (`robust_certify` with
+        ``{"payload": (lo, hi)}``) or a swept one. Default: no payload (and no
+        ``payload`` parameter).
+    payload_link : str, optional
+        The link that holds the payload; default the child link of the last
+        joint (the flange of a serial arm; with a gripper's finger joints locked,
+        the last arm link, whose frame the hand is fixed to).
+    payload_offset : array_like, shape (3,)
+        The payload's point in ``payload_link``'s frame, m.
 
     Returns
     -------
@@ -234,7 +323,9 @@ def from_urdf(
         ``body_masses`` (lumped per movable joint), ``gravity``,
         ``locked_joints`` and ``urdf``. ``U`` includes only bodies moved by a
         joint (the base's constant energy is dropped); its gradient (the
-        gravity torque) comes from an analytic `jax.custom_jvp` rule.
+        gravity torque) comes from an analytic `jax.custom_jvp` rule. With a
+        payload, ``params`` also holds ``payload`` (first), ``payload_link`` and
+        ``payload_offset``.
 
     Raises
     ------
@@ -243,7 +334,9 @@ def from_urdf(
         unsupported); mimic joints that are not locked; a link with two
         parents (closed loop) or several root links; ``<inertial>`` without a
         mass or inertia; a joint that moves no mass; no movable joint; an
-        unknown name in ``locked_joints``; ``M(q)`` not positive definite.
+        unknown name in ``locked_joints``; ``M(q)`` not positive definite; a
+        negative or non-finite payload, an unknown ``payload_link`` or one
+        fixed to the base.
 
     Examples
     --------
@@ -252,7 +345,10 @@ def from_urdf(
     >>> sys.n  # doctest: +SKIP
     7
     """
-    return _system_from_urdf(path_or_string, locked_joints, gravity, name, damping=damping)
+    return _system_from_urdf(
+        path_or_string, locked_joints, gravity, name, damping=damping,
+        payload=(payload, payload_link, payload_offset),
+    )  # fmt: skip
 
 
 def _parse(path_or_string, locked_joints, gravity):
@@ -272,14 +368,31 @@ def _parse(path_or_string, locked_joints, gravity):
     return _build_tree(root_el, locked), g, locked, source
 
 
+def _check_payload(mass) -> float:
+    try:
+        m = float(mass)
+    except (TypeError, ValueError):
+        m = float("nan")
+    if not (np.isfinite(m) and m >= 0):
+        raise ModelError(f"payload must be a mass >= 0 kg; got {mass!r}.")
+    return m
+
+
 def _system_from_urdf(
-    path_or_string, locked_joints, gravity, name, extra_params=None, *, damping=False
+    path_or_string, locked_joints, gravity, name, extra_params=None, *, damping=False, payload=(None, None, (0, 0, 0))
 ) -> MechanicalSystem:
-    """`from_urdf`, with ``extra_params`` added to the system's ``params``."""
+    """`from_urdf`, with ``extra_params`` added to the system's ``params``; ``payload = (mass, link, offset)``."""
     if not isinstance(damping, (bool, np.bool_)):
         raise ModelError(f"damping must be True (D = diag of the URDF joint damping) or False; got {damping!r}.")
     tree, g, locked, source = _parse(path_or_string, locked_joints, gravity)
-    M, U, _, kinetic_terms = _jitted_functions(tree, g)
+    payload_mass, payload_link, payload_offset = payload
+    payload_at, theta = None, None
+    if payload_mass is not None:
+        body, r, payload_link = _payload_frame(tree, payload_link, payload_offset)
+        payload_at, theta = (body, r), {"payload": _check_payload(payload_mass)}
+    elif payload_link is not None:
+        raise ModelError(f"payload_link={payload_link!r} was given without a payload mass; give payload=MASS (kg).")
+    M, U, _, kinetic_terms = _jitted_functions(tree, g, payload_at)
     n = len(tree.joint_names)
     lower, upper = np.array(tree.lower, dtype=float), np.array(tree.upper, dtype=float)
     lo = np.where(np.isfinite(lower), lower, np.where(np.isfinite(upper), upper - 2 * np.pi, -np.pi))
@@ -316,6 +429,14 @@ def _system_from_urdf(
     ]
     if locked:
         assumptions.append("joints locked (treated as rigid): " + ", ".join(f"{k} = {v:g}" for k, v in locked.items()))
+    if theta is not None:  # the assumptions are format templates of the parameters
+        assumptions = [a.replace("{", "{{").replace("}", "}}") for a in assumptions]
+        off = [float(v) for v in payload_offset]
+        assumptions.append(
+            "payload: a point mass of {payload:g} kg at " + f"{off} m in the frame of link {payload_link!r} "
+            "(no rotational inertia of its own)"
+        )
+        params.update(payload_link=payload_link, payload_offset=off)
     D = None
     if damping:
         d = np.asarray(tree.damping, dtype=np.float64)
@@ -330,6 +451,7 @@ def _system_from_urdf(
         assumptions=tuple(assumptions),
         q_check=q_check,
         kinetic_terms=kinetic_terms,
+        theta=theta,
     )
 
 
@@ -339,7 +461,7 @@ class _ConstantDamping:
     def __init__(self, d):
         self.d = tuple(float(v) for v in d)
 
-    def __call__(self, q, p):
+    def __call__(self, q, p, theta=None):
         return jnp.diag(jnp.asarray(self.d, dtype=jnp.result_type(q, p, float)))
 
     def __eq__(self, other):

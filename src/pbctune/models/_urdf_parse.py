@@ -6,7 +6,7 @@ import math
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from typing import Mapping, Optional, overload
+from typing import Any, Mapping, Optional, overload
 
 import numpy as np
 
@@ -289,6 +289,7 @@ class _Tree:
     base_mass: float
     body_links: list  # links lumped into each body
     friction: Optional[list] = None  # URDF <dynamics friction> per movable joint (Coulomb; informational)
+    link_frames: Optional[dict] = None  # link name -> (body index or -1 for the base, R, p in the body frame)
 
 
 def _lump(props, body, R, p, link: _Link):
@@ -335,6 +336,7 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
         link_masses={name: float(link.mass) for name, link in links.items()},
         base_mass=float(props[-1][0]),
         body_links=info["body_links"],
+        link_frames=info["link_frames"],
     )
 
 
@@ -407,7 +409,7 @@ def _walk(root, links, joints, locked):
         children[j.parent].append(j)
 
     # depth-first from the root; bodies are numbered in topological order
-    info = dict(
+    info: dict[str, Any] = dict(
         joint_names=[],
         joint_types=[],
         parent=[],
@@ -421,6 +423,7 @@ def _walk(root, links, joints, locked):
         damping=[],
         friction=[],
         body_links=[],
+        link_frames={},
     )
     props = {-1: [0.0, np.zeros(3), np.zeros((3, 3))]}
     visited = set()
@@ -446,6 +449,7 @@ def _walk(root, links, joints, locked):
             props[k] = [0.0, np.zeros(3), np.zeros((3, 3))]
             body, R, p = k, np.eye(3), np.zeros(3)
         _lump(props, body, R, p, links[lname])
+        info["link_frames"][lname] = (body, R, p)
         if body >= 0:
             info["body_links"][body].append(lname)
         for j in reversed(children[lname]):  # pushed in reverse: visited in document order
