@@ -291,6 +291,7 @@ def _attrs(inputs, plan, digest, prove) -> dict:
         "title": "pbctune sweep",
         "model": inputs["model"],
         "model_parameters": inputs["parameters"],
+        "model_options": inputs.get("model_options", {}),
         "controller": "PID-PBC " + ("(35) gravity-compensated" if inputs["gravity_compensation"] else "(21)"),
         "kp": inputs["kp"],
         "ki": inputs["ki"],

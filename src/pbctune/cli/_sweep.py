@@ -19,18 +19,19 @@ from ._registry import closed_loop_from_args, model_spec
 
 __all__ = ["register", "cmd_sweep"]
 
-#: The built-in models a sweep rebuilds on its workers (`pbctune._sweep._models`); the IDA-PBC ones are refused.
-_SWEEP_MODELS = ("pera", "pendulum", "pelican", "panda", "ur5", "iwp", "ball_and_beam")
-
 _EPILOG = """examples:
   pbctune sweep --model pera --kp 5,15,20 --ki 200,250,350 --vary kp2=1:20:8 --vary q2=1.0:2.0:5 --out DIR
   pbctune sweep --model pera --vary I3=0.004:0.008:3 --vary ki3=100,200,350 --workers 2 --out DIR
   pbctune sweep --model pera --sample 256 --vary kp2=1:20 --vary ki3=50:400 --no-certify --out DIR
   pbctune sweep --model panda --gravity-compensation --poses poses.csv --scheduler tcp://HOST:8786 --out DIR
+  pbctune sweep --model robot:ur10 --vary payload=0:5:6 --vary q2=-2:-1:5 --workers 2 --out DIR
+  pbctune sweep --urdf arm.urdf --lock gripper=0 --vary kp1=5:50:10 --out DIR
+  pbctune sweep --model my_arm.py:build --vary mass=0.5:2:4 --out DIR
 
 --vary NAME=lo:hi:count (evenly spaced, endpoints included), NAME=v1,v2,... (a list), or NAME=lo:hi with
 --sample N. Names: gain entries kp1..kpm, ki1..kim, kd1..kdm (1-based; off-diagonal kp12), equilibrium
-coordinates q1..qn, model parameters (PERA: I1, I2, I3, m2, dc2, g; pendulum: m, l, g, b). --poses FILE:
+coordinates q1..qn, model parameters (PERA: I1, I2, I3, m2, dc2, g; pendulum: m, l, g, b; URDF arms:
+payload, at the last joint's link or --payload-link; a factory: its keyword arguments). --poses FILE:
 one equilibrium a row (csv/txt, json, npy). An interrupted sweep continues with the same command and --resume.
 Writes DIR/sweep.nc (or sweep.zarr), DIR/sweep.csv, figures, and DIR/parts/ (one file per finished batch)."""
 
@@ -46,6 +47,38 @@ def _params_from_args(args, name: str) -> dict:
     if inertia is not None:
         raise InputError(f"--inertia applies to --model pera only; got --model {name}.")
     return {}
+
+
+def _recipe_from_args(args, spec) -> tuple:
+    """``(model, params)`` for `pbctune.sweep`: how every worker rebuilds this command line's model.
+
+    Built-in models by name; ``--urdf FILE`` as ``urdf:/abs/FILE`` and ``robot:NAME`` with their
+    ``--lock``/``--gravity``/``--urdf-damping``/``--payload`` options; ``file.py:factory`` with the file's
+    absolute path (workers on other machines need the same file there).
+    """
+    from ._model_source import _urdf_kw
+    from ._ranges import parse_entry
+
+    if spec.source == "built-in":
+        params = _params_from_args(args, spec.name)
+        name = spec.name
+    elif spec.source == "urdf":
+        name, params = "urdf:" + os.path.abspath(args.urdf), {}
+    elif spec.source == "robot":
+        name, params = str(args.model).lower(), {}
+    else:
+        where, _, attr = str(args.model).rpartition(":")
+        if where.endswith(".py") or "/" in where or os.sep in where:
+            where = os.path.abspath(where)
+        name, params = f"{where}:{attr}", {}
+    if spec.urdf is not None:
+        params.update(_urdf_kw(args))
+        payload = getattr(args, "payload", None)
+        if payload is not None:  # a single value (closed_loop_from_args refused a range)
+            params["payload"] = parse_entry(payload, "--payload")
+        if getattr(args, "payload_link", None) is not None:
+            params["payload_link"] = args.payload_link
+    return name, params
 
 
 def _progress_mode(args):
@@ -67,12 +100,6 @@ def cmd_sweep(args):
     from .._sweep._sweep import sweep
 
     spec = model_spec(args)
-    if getattr(spec, "source", "built-in") != "built-in" or spec.name not in _SWEEP_MODELS:
-        raise InputError(
-            f"pbctune sweep builds its models on every worker from a recipe: --model {args.model} is not one of "
-            f"{', '.join(_SWEEP_MODELS)} (URDF files, robot:NAME and file factories: use pbctune.sweep(...) with a "
-            "module-level builder function)."
-        )
     if spec.controller != "pid":
         raise InputError(
             f"pbctune sweep varies PID-PBC closed loops; --model {args.model} is an IDA-PBC design. "
@@ -80,17 +107,21 @@ def cmd_sweep(args):
         )
     if not args.vary and not args.poses:
         raise InputError("give at least one --vary NAME=VALUES (e.g. --vary kp2=1:20:8) or --poses FILE.")
+    varied = {str(v).partition("=")[0].strip() for v in args.vary or []}
+    if spec.urdf is not None and "payload" in varied and getattr(args, "payload", None) is None:
+        args.payload = "0"  # the payload's values come from --vary; the fixed model (shapes, defaults) holds 0 kg
     _, system, cl = closed_loop_from_args(args)
     ctrl = cl.controller
     assert isinstance(ctrl, PIDPBC)  # spec.controller == "pid"
+    model, params = _recipe_from_args(args, spec)
     ds = sweep(
-        spec.name,
+        model,
         list(args.vary or []),
         kp=np.asarray(ctrl.KP),
         ki=np.asarray(ctrl.KI),
         kd=np.asarray(ctrl.KD),
         q_star=np.asarray(cl.q_star),
-        params=_params_from_args(args, spec.name),
+        params=params,
         gravity_compensation=bool(ctrl.gravity_compensation),
         poses=args.poses,
         sample=args.sample,
