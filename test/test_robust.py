@@ -144,7 +144,13 @@ def test_a_false_robust_claim_is_refuted_by_the_grid(robust_pendulum):
 
 def test_degenerate_box_equals_the_nominal_certificate():
     nominal = _pend_loop()
-    r = pbctune.robust_certify(nominal, {"m": (1.0, 1.0)}, builder=pendulum, max_certified=1, empirical=False)
+    msgs = []
+    r = pbctune.robust_certify(
+        nominal, {"m": (1.0, 1.0)}, builder=pendulum, max_certified=1, empirical=False, progress=msgs.append
+    )
+    counted = [m for m in msgs if ": 1/1 in" in m or "screen: " in m]
+    assert any(m.startswith("robust: certificates at the critical parameter points: 1/1 in") for m in counted), msgs
+    assert any(m.startswith("robust: true local rates over the parameter screen:") for m in msgs), msgs
     cert = pbctune.certify(nominal, empirical=False)
     assert abs(r.certified_rate - cert.rate) <= 1e-12 * cert.rate
     assert abs(r.worst_true_local_rate - cert.true_local_rate) <= 1e-12 * cert.true_local_rate

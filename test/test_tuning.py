@@ -181,7 +181,9 @@ def test_sensitivity_at_a_tied_slow_mode_gives_one_sided_derivatives(arm, s1):
 # ------------------------------------------------------------------ rate maps
 def test_rate_map_pera_kp2_shows_what_the_guideline_misses(arm, s1, tmp_path):
     v = np.linspace(0.5, 40.0, 41)
-    rm = rate_map(s1, "kp2", v, certify_points=2)
+    msgs = []
+    rm = rate_map(s1, "kp2", v, certify_points=2, progress=msgs.append)
+    assert any(m.startswith("ratemap certificates: 2/2 in") for m in msgs), msgs  # the counted loop (issue 12)
     # true rates = local_rate of the public closed loops
     for k in (0, 20, 40):
         assert rm.true_rate[k] == pytest.approx(local_rate(_pid(arm, [5.0, v[k], 20.0], S1["ki"])), rel=1e-10)

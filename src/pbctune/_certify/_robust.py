@@ -179,7 +179,11 @@ def robust_certify(
     if n_screen and not box.degenerate:
         screen += list(qmc.Sobol(k, scramble=True, seed=seed).random(n_screen))  # pyright: ignore[reportCallIssue]
     say(f"robust: screening {len(screen)} parameter points of the box {box.to_dict()}")
-    pts = [at(u) for u in screen]
+    pts = []
+    with say.task(len(screen), "robust: true local rates over the parameter screen") as bar:
+        for u in screen:
+            pts.append(at(u))
+            bar.update(len(pts))
 
     # 3. worst true local rate and worst steady-state error, by optimization
     by_rate = sorted(pts, key=lambda p: p.true_local_rate)
@@ -202,12 +206,13 @@ def robust_certify(
             continue
         seen.add(p.key)
         chosen.append(p)
-    for i, p in enumerate(chosen):
-        if p.loop is None:
-            continue
-        say(f"robust: [{i + 1}/{len(chosen)}] certifying at {p.theta} (true rate {p.true_local_rate:.6g}) ...")
-        region = default_region(p.loop, q_radius=q_radius, v_radius=v_radius)
-        p.certificate = certify(p.loop, region, seed=seed, **certify_kw)
+    with say.task(len(chosen), "robust: certificates at the critical parameter points") as bar:
+        for i, p in enumerate(chosen):
+            if p.loop is not None:
+                say(f"robust: [{i + 1}/{len(chosen)}] certifying at {p.theta} (true rate {p.true_local_rate:.6g})")
+                region = default_region(p.loop, q_radius=q_radius, v_radius=v_radius)
+                p.certificate = certify(p.loop, region, seed=seed, **certify_kw)
+            bar.update(i + 1)
     return RobustCertificate.collect(
         closed_loop, box, list(memo.values()), chosen, worst_rate, worst_err, time.perf_counter() - t0
     )

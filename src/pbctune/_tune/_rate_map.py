@@ -353,6 +353,25 @@ def _subset(k, count):
     return np.unique(np.round(np.linspace(0, k - 1, count)).astype(int))
 
 
+def _rate_map_certificate(space, T, k, shape, ok, why, true, cert, notes, certify_kw, seed) -> None:
+    """The certificate of grid point ``k`` into ``cert`` (or the reason it has none into ``notes``)."""
+    key = tuple(int(i) for i in np.unravel_index(k, shape))
+    assert len(key) >= 1  # one index per varied gain (at least one)
+    label = key if len(key) > 1 else key[0]
+    if not ok[k]:
+        notes[label] = f"inadmissible gains: {why[k]}"
+        return
+    if not true[k] > 0:
+        notes[label] = "not locally exponentially stable (true local rate <= 0)"
+        return
+    try:
+        ce = _certify_point(space.closed_loop(T[k]), certify_kw, seed)
+        for kk, vv in _cert_row(ce).items():
+            cert[kk][k] = vv
+    except (CertificateError, GainError, MatchingError) as exc:
+        notes[label] = f"{type(exc).__name__}: {exc}"
+
+
 def rate_map(
     model, gains, values, *, certify_points=9, certify_kw=None, seed=0, progress: ProgressArg = False
 ) -> RateMap:
@@ -423,7 +442,7 @@ def rate_map(
         A = space.jacobians(T[ok])
         l, _, jt = _modes(A)
         lam[ok], joint[ok] = l, jt
-    Progress(progress, "tune")(f"true local rates at {len(T)} grid points")
+    progress(f"true local rates at {len(T)} grid points")
     t1 = time.perf_counter()
     true = np.full(len(T), np.nan)
     true[ok] = -np.real(lam[ok]).max(axis=1)
@@ -437,26 +456,15 @@ def rate_map(
     cert = {k: np.full(len(T), np.nan) for k in _CERT_KEYS}
     notes = {}
     todo = np.nonzero(cmask)[0]
-    for c, k in enumerate(todo):
-        key = tuple(int(i) for i in np.unravel_index(k, shape))
-        assert len(key) >= 1  # one index per varied gain (at least one)
-        if not ok[k]:
-            notes[key if len(key) > 1 else key[0]] = f"inadmissible gains: {why[k]}"
-            continue
-        if not true[k] > 0:
-            notes[key if len(key) > 1 else key[0]] = "not locally exponentially stable (true local rate <= 0)"
-            continue
-        try:
-            ce = _certify_point(space.closed_loop(T[k]), certify_kw, seed)
-            for kk, vv in _cert_row(ce).items():
-                cert[kk][k] = vv
-        except (CertificateError, GainError, MatchingError) as exc:
-            notes[key if len(key) > 1 else key[0]] = f"{type(exc).__name__}: {exc}"
-        Progress(progress, "tune")(
-            f"certificate {c + 1}/{len(todo)} at "
-            + ", ".join(f"{g} = {T[k, i]:.4g}" for g, i in zip(gains, idx))
-            + f": {cert['certified'][k]:.5g} 1/s (true {true[k]:.5g})"
-        )
+    with progress.task(len(todo), "ratemap certificates") as bar:
+        for c, k in enumerate(todo):
+            _rate_map_certificate(space, T, k, shape, ok, why, true, cert, notes, certify_kw, seed)
+            progress(
+                f"certificate {c + 1}/{len(todo)} at "
+                + ", ".join(f"{g} = {T[k, i]:.4g}" for g, i in zip(gains, idx))
+                + f": {cert['certified'][k]:.5g} 1/s (true {true[k]:.5g})"
+            )
+            bar.update(c + 1)
     t2 = time.perf_counter()
     settings = dict(_REDUCED_CERTIFY)
     settings.update(certify_kw or {})
