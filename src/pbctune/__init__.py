@@ -64,12 +64,14 @@ from ._sweep import sweep
 from ._tune import (
     GainSpace,
     RateMap,
+    RobustSynthesis,
     Sensitivities,
     Synthesis,
     default_gains,
     default_pose,
     gain_space,
     rate_map,
+    robust_synthesize,
     sensitivities,
     synthesize,
 )
@@ -123,6 +125,8 @@ __all__ = [
     "Sensitivities",
     "synthesize",
     "Synthesis",
+    "robust_synthesize",
+    "RobustSynthesis",
     "PbcError",
     "InputError",
     "OptionError",

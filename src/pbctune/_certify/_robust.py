@@ -39,7 +39,7 @@ from scipy.stats import qmc
 from .._errors import EquilibriumError, InputError
 from .._loop._spectra import local_rate
 from .._loop._uncertain import ParameterBox, builder_keywords, mismatched_loop
-from .._util._progress import Progress
+from .._util._progress import Progress, ProgressArg
 from ._robust_result import ParameterPoint, RobustCertificate
 
 __all__ = ["robust_certify"]
@@ -97,7 +97,7 @@ def robust_certify(
     seed: int = 0,
     q_radius: float = 0.1,
     v_radius: float = 0.5,
-    progress=False,
+    progress: ProgressArg = False,
     **certify_kw,
 ) -> RobustCertificate:
     r"""Certify an exponential rate of a PID-PBC loop for every parameter value in a box.

@@ -3,6 +3,7 @@
 from ._defaults import RULE_OMEGA, default_gains, default_pose
 from ._gain_space import DEFAULT_BOUNDS, GUIDELINE, GainSpace, gain_space
 from ._rate_map import RateMap, rate_map
+from ._robust_tune import RobustSynthesis, robust_synthesize
 from ._search import synthesize
 from ._sensitivities import Sensitivities, sensitivities
 from ._synthesis import Synthesis
@@ -21,4 +22,6 @@ __all__ = [
     "sensitivities",
     "Synthesis",
     "synthesize",
+    "RobustSynthesis",
+    "robust_synthesize",
 ]

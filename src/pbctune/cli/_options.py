@@ -18,20 +18,20 @@ def add_model_arguments(p, *, gains=True):
     p.add_argument(
         "--inertia",
         help="PERA only: I1,I2,I3 in kg m^2 (default 0.03,0.016,0.006, an estimate); an entry lo:hi is a range "
-        "(pbctune certify: the robust certificate over it)",
+        "(pbctune certify: the robust certificate over it; pbctune tune: robust tuning)",
     )
     p.add_argument(
         "--param",
         action="append",
         metavar="NAME=lo:hi",
         help="pera, pendulum, pelican: a model parameter's value or range, repeatable (e.g. m2=0.8:1.5); "
-        "ranges: pbctune certify only",
+        "ranges: pbctune certify (robust certificate) and tune (robust tuning)",
     )
     p.add_argument(
         "--payload",
         metavar="KG|lo:hi",
         help="URDF arms (--urdf, robot:NAME, panda, ur5): a point-mass payload in kg at the last joint's link "
-        "(or --payload-link); a range lo:hi is an uncertain payload (pbctune certify: the robust certificate, "
+        "(or --payload-link); a range lo:hi is an uncertain payload (pbctune certify: the robust certificate; tune: robust tuning; "
         "the controller designed with 0 kg if in the range, else the midpoint)",
     )
     p.add_argument(

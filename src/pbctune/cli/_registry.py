@@ -218,7 +218,8 @@ def _nominal_system(args, spec, allow_ranges):
     if ranges and not allow_ranges:
         raise OptionError(
             f"parameter ranges ({', '.join(f'{k}={a:g}:{b:g}' for k, (a, b) in ranges.items())}) are supported "
-            "by pbctune certify (the robust certificate); give single values to this command (pbctune sweep maps "
+            "by pbctune certify (the robust certificate) and pbctune tune (robust tuning); give single values to "
+            "this command (pbctune sweep maps "
             "the rate over values instead: --vary NAME=lo:hi:count)."
         )
     defaults = builder().params

@@ -1,7 +1,7 @@
 """Command line: ``pbctune tune`` (gains for a prescribed rate) and ``pbctune ratemap`` (rates over gain grids).
 
 Both read the model and the design point through the shared registry of
-`pbctune._cli_models`; errors in the input raise pbctune errors, which
+`pbctune.cli._registry`; errors in the input raise pbctune errors, which
 ``pbctune.cli.main`` turns into a message and exit code 2.
 """
 
@@ -14,12 +14,12 @@ import sys
 
 import numpy as np
 
-from .._errors import PbcError
+from .._errors import OptionError, PbcError
 from .._util._io import atomic_write_text, check_output_dir
 from .._util._parse import parse_positive, parse_vector
 from ._model_source import joint_table
 from ._options import EXIT_NOT_REACHED, add_force_argument, add_model_arguments, save_plot, seed_type
-from ._registry import closed_loop_from_args
+from ._registry import closed_loop_from_args, parameter_ranges_from_args
 
 __all__ = ["register", "cmd_tune", "cmd_ratemap"]
 
@@ -56,7 +56,8 @@ def cmd_tune(args):
         raise PbcError(f"--rate must be a positive number of 1/s (the target exponential rate); got {args.rate!r}.")
     if args.out is not None:
         check_output_dir(args.out, outputs=TUNE_OUTPUTS, force=args.force)
-    spec, system, cl = closed_loop_from_args(args)
+    spec, system, cl = closed_loop_from_args(args, allow_ranges=True)
+    ranges, builder = parameter_ranges_from_args(args, spec)  # --inertia lo:hi, --param NAME=lo:hi, --payload lo:hi
     free = None
     if args.free:
         free = tuple(f.strip() for f in args.free.split(",") if f.strip())
@@ -70,6 +71,8 @@ def cmd_tune(args):
         else:
             torque = parse_positive(t, "--torque-limit", unit="N m")
     say = (lambda msg: print(f"[tune] {msg}", flush=True, file=sys.stderr)) if _progress(args) else None
+    if ranges:
+        return _tune_robust(args, cl, ranges, builder, free, torque, say)
     res = synthesize(
         cl,
         args.rate,
@@ -102,6 +105,44 @@ def cmd_tune(args):
             save_plot(res.plot, os.path.join(args.out, "synthesis.png"))
         if not args.json:
             print(f"wrote {args.out}/synthesis.json" + (" and synthesis.png" if res.simulation is not None else ""))
+    return 0 if res.feasible else EXIT_NOT_REACHED
+
+
+def _tune_robust(args, cl, ranges, builder, free, torque, say):
+    """``pbctune tune --rate A`` with parameter ranges: gains whose robust certified rate reaches A."""
+    from .._tune._robust_tune import robust_synthesize
+
+    refused = [f for f, given in (("--local", args.local), ("--torque-limit", torque is not None)) if given]
+    if refused:
+        raise OptionError(
+            f"{', '.join(refused)} with parameter ranges: robust tuning asks the robust certified rate (every "
+            "parameter of the box) to reach --rate and runs no simulation check; leave them out, or give single "
+            "parameter values."
+        )
+    res = robust_synthesize(
+        cl,
+        args.rate,
+        ranges,
+        builder=builder,
+        structure=args.structure,
+        free=free,
+        cost=args.cost,
+        bounds=_bounds_from_args(args),
+        separation=args.separation,
+        seed=args.seed,
+        progress=say or False,
+    )
+    d = res.to_dict()
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        print(res.summary())
+        print(joint_table(res.closed_loop))
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        atomic_write_text(os.path.join(args.out, "synthesis.json"), json.dumps(d, indent=2) + "\n")
+        if not args.json:
+            print(f"wrote {args.out}/synthesis.json")
     return 0 if res.feasible else EXIT_NOT_REACHED
 
 
