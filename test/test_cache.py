@@ -109,3 +109,14 @@ def test_cache_needs_an_action(argv, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(argv)
     assert e.value.code == 2
+
+
+@pytest.mark.parametrize("setting, quiet", [("folder", True), ("off", False)])
+def test_xla_log_is_quieted_whenever_the_cache_is_on(setting, quiet, tmp_path):
+    """XLA logs "Assume version compatibility" for every cached program on any host: quiet while the cache is on."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PBCTUNE_CACHE_DIR", "TF_CPP_MIN_LOG_LEVEL")}
+    env["PBCTUNE_CACHE_DIR"] = str(tmp_path / "c") if setting == "folder" else "off"
+    code = "import os, pbctune; print(os.environ.get('TF_CPP_MIN_LOG_LEVEL'))"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (r.stdout.strip() == "3") is quiet

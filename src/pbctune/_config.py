@@ -22,11 +22,12 @@ features (``llvm::sys::getHostCPUFeatures``), which never contain tuning
 flags, and logs ``E ... cpu_aot_loader.cc ... Target machine feature
 +prefer-no-gather is not supported on the host machine ... could lead to
 execution errors such as SIGILL`` for every program loaded, plus
-``W ... pjrt_executable.cc ... Assume version compatibility``. Both are
-false alarms on the machine that wrote the cache (XLA's own loader test
-adds the two flags to the host features before comparing). The lines come
-from XLA's C++ logger, which Python cannot filter line by line, so while the
-cache is on (on AVX-512 hosts, where the false alarm occurs) pbctune sets
+``W ... pjrt_executable.cc ... Assume version compatibility``. The second
+line is logged on every host (with or without AVX-512) for every program
+loaded from the cache. Both are false alarms on the machine that wrote the
+cache (XLA's own loader test adds the two flags to the host features before
+comparing). The lines come from XLA's C++ logger, which Python cannot filter
+line by line, so while the cache is on pbctune sets
 XLA's C++ log level to 3 (``TF_CPP_MIN_LOG_LEVEL=3``: fatal errors only;
 Python exceptions and warnings are unaffected) unless the user has set
 ``TF_CPP_MIN_LOG_LEVEL`` themselves; set it (e.g. to 0) to see XLA's log.
@@ -72,14 +73,6 @@ def cache_dir() -> Optional[str]:
     import jax
 
     return jax.config.values.get("jax_compilation_cache_dir") or None
-
-
-def _has_avx512() -> bool:
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
-            return "avx512f" in fh.read(200_000)
-    except OSError:
-        return False
 
 
 def enable_cache() -> Optional[str]:
@@ -129,7 +122,7 @@ def _quiet_xla_cpp_log() -> None:
 _USER_LEVEL = os.environ.get("TF_CPP_MIN_LOG_LEVEL")
 if "jax" in sys.modules and _USER_LEVEL == "1":
     _USER_LEVEL = None
-_QUIET = cache_setting()[0] is not None and _USER_LEVEL is None and _has_avx512()
+_QUIET = cache_setting()[0] is not None and _USER_LEVEL is None
 if _QUIET:
     os.environ["TF_CPP_MIN_LOG_LEVEL"] = "3"  # before jax (and jaxlib's C++ logger) is imported
 
