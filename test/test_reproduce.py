@@ -28,7 +28,8 @@ from pbctune.cli._registry import closed_loop_from_args
 
 # smaller sample sets than the command's defaults keep the module fast; the certify comparison uses the same
 SAMPLES = ["--samples", "1024", "--verify-samples", "2048", "--seed", "3"]
-FIGURES = ["fig2_S1_vs_S2.png", "fig3_S1_vs_S3.png", "joints.png", "joint_errors_log.png", "decay_envelopes.png"]
+FIGURES = ["fig2_S1_vs_S2.png", "fig3_S1_vs_S3.png", "joints.png", "joint_errors_log.png", "decay_envelopes.png",
+           "rate_bands.png"]  # fmt: skip
 SETS = ("S1", "S2", "S3")
 
 
@@ -224,6 +225,32 @@ def test_claims_in_the_model_errata_e11(run):
 
 
 # ----------------------------------------------------------------------------- the report
+def test_claims_for_every_inertia_of_the_default_box(run):
+    """Issue 13, item 5: each claim decided over [I / 2, 2 I], beside its nominal verdict; bands in the files."""
+    box = run["claims"]["inertia_box"]
+    assert box["factor"] == 2.0 and box["grid_points"] == 125
+    assert [c["id"] for c in box["claims"]] == [c["id"] for c in run["claims"]["claims"]]
+    nominal = {c["id"]: c["verdict"] for c in run["claims"]["claims"]}
+    for c in box["claims"]:
+        assert c["box_verdict"] in ("holds for every inertia", "fails for every inertia", "holds for some")
+        assert c["nominal_verdict"] == nominal[c["id"]]
+        assert c["min_margin"] <= c["max_margin"]
+        if c["box_verdict"] == "holds for every inertia":
+            assert nominal[c["id"]] == "holds" and c["min_margin"] > 0
+        if c["box_verdict"] == "fails for every inertia":
+            assert nominal[c["id"]] == "fails" and c["max_margin"] <= 0
+        if c["box_verdict"] == "holds for some":
+            assert c["boundary"] is not None and c["min_margin"] <= 0 < c["max_margin"]
+    bands = run["rates"]["inertia_box"]["bands"]
+    for name in SETS:
+        lo, hi = bands[name]["overall"]
+        assert lo <= run["rates"][name]["true_local_rate"] * (1 + 1e-12) and hi >= lo
+        for (jlo, jhi), r in zip(bands[name]["joints"], run["result"].sets[name].joint_true_rates):
+            assert jlo <= r * (1 + 1e-12) <= jhi * (1 + 2e-12)
+    assert "The claims for every inertia in [I / 2, 2 I]" in (run["dir"] / "report.md").read_text()
+    assert "for every inertia I_k in [I_k / 2, 2 I_k]" in run["stdout"]
+
+
 def test_report_markdown(run):
     md = (run["dir"] / "report.md").read_text()
     for heading in (
@@ -349,6 +376,8 @@ def test_subcommand_help(cmd):
         (["reproduce", "--q0", "a,b,c"], "--q0"),
         (["reproduce", "--t", "-1"], "--t"),
         (["reproduce", "--samples", "0"], "--samples"),
+        (["reproduce", "--inertia-range", "0.5"], "--inertia-range"),
+        (["reproduce", "--inertia-range", "x"], "--inertia-range"),
         (["simulate", "--model", "pendulum", "--x0", "1,2,3"], "--x0"),
         (["simulate", "--model", "pendulum", "--t", "0"], "--t"),
     ],

@@ -46,6 +46,11 @@ FIGURES = {
         "decade below) and each certified envelope, which applies from the moment the trajectory enters that certificate's sublevel "
         "set {S <= c} (marked).",
     ),
+    "bands": (
+        "rate_bands.png",
+        "True local rates (overall and per joint) of S1-S3 for every inertia of the box (each I_k from I_k / F to F I_k): the bar "
+        "spans the smallest to the largest rate found over the box, the dot is the assumed inertias' rate.",
+    ),
 }
 
 
@@ -202,4 +207,32 @@ def write_figures(result, out_dir) -> dict:
         ax.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False)
     axs[0].set_ylabel("||x - x*||  (x = (q, p))")
     save(fig, "decay")
+    if getattr(result, "inertia_box", None) is not None:
+        save(_bands_figure(plt, result), "bands")
     return paths
+
+
+def _bands_figure(plt, result):
+    """The true rates' bands over the inertia box: per quantity (overall, q1..qn) one bar per gain set."""
+    box = result.inertia_box
+    names = list(result.sets)
+    n = len(result.q_star)
+    labels = ["overall"] + [f"q{i + 1}" for i in range(n)]
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
+    width = 0.8 / len(names)
+    for j, name in enumerate(names):
+        band = box["bands"][name]
+        lo = [band["overall"][0]] + [b[0] for b in band["joints"]]
+        hi = [band["overall"][1]] + [b[1] for b in band["joints"]]
+        r = result.sets[name]
+        nominal = [r.certificate.true_local_rate] + [float(v) for v in r.joint_true_rates]
+        x = np.arange(len(labels)) - 0.4 + width * (j + 0.5)
+        ax.bar(x, np.subtract(hi, lo), width * 0.8, bottom=lo, alpha=0.45, label=name, color=f"C{j}")
+        ax.plot(x, nominal, "o", color=f"C{j}", ms=4)
+    ax.set_xticks(np.arange(len(labels)), labels)
+    ax.set_ylabel("true local rate [1/s]")
+    f = box["factor"]
+    ax.set_title(f"true rates for every inertia I_k in [I_k / {f:g}, {f:g} I_k] (dot: assumed inertias)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(True, axis="y", alpha=0.3)
+    return fig

@@ -104,6 +104,7 @@ def reproduce(
     out_dir="pbctune-out",
     *,
     inertia: Optional[Sequence[float]] = None,
+    inertia_range: float = 2.0,
     q0=None,
     t_final=None,
     n_samples=4096,
@@ -127,10 +128,11 @@ def reproduce(
 
     * ``rates.json``: per set the fields of ``pbctune certify --json`` plus
       per-joint true and empirical rates and settling times; the model used;
-    * ``claims.json``: each claim of Section 5, ``holds`` or ``fails``, with its numbers;
+    * ``claims.json``: each claim of Section 5, ``holds`` or ``fails``, with its numbers, and
+      (``inertia_range`` > 1) whether it holds for every inertia of the box, for none or for some;
     * ``fig2_q1_S1_vs_S2.png``, ``fig3_q2_S1_vs_S3.png`` (in the spirit of the
       paper's Figs. 2 and 3), ``joints.png``, ``joint_errors_log.png``,
-      ``decay_envelopes.png``;
+      ``decay_envelopes.png``, ``rate_bands.png`` (the true rates over the inertia box);
     * ``report.md`` (figures linked) and ``report.html`` (self-contained).
 
     Parameters
@@ -140,6 +142,10 @@ def reproduce(
     inertia : sequence of 3 float, optional
         ``I1, I2, I3`` in kg m^2. Default: `pbctune.models.pera`'s estimate
         (the paper omits them; see `pbctune.models.PERA_INERTIA_ASSUMPTION`).
+    inertia_range : float
+        ``F >= 1``: the claims are also decided for every inertia ``I_k`` in
+        ``[I_k / F, F I_k]`` (each independently), on true rates
+        (`pbctune._paper._inertia_box`); ``1`` skips it. Default 2.
     q0 : sequence of 3 float, optional
         Initial configuration (at rest). Default `PERA_REST_POSE`.
     t_final : float, optional
@@ -183,6 +189,15 @@ def reproduce(
     if inertia is not None and any(v <= 0 for v in inertia):
         raise PbcError(f"inertia: the moments of inertia must be positive; got {inertia}.")
     q0 = list(PERA_REST_POSE) if q0 is None else parse_vector(q0, 3, "q0")
+    try:
+        inertia_range = float(inertia_range)
+    except (TypeError, ValueError):
+        inertia_range = float("nan")
+    if not (np.isfinite(inertia_range) and inertia_range >= 1):
+        raise PbcError(
+            "inertia_range must be a factor F >= 1 (each inertia within [I / F, F I]; 1: no range); "
+            f"got {inertia_range!r}."
+        )
     if t_final is not None and not (np.isfinite(t_final) and t_final > 0):
         raise PbcError(f"t_final must be a positive number of seconds; got {t_final}.")
     n_samples = parse_count(n_samples, "n_samples")
@@ -194,6 +209,7 @@ def reproduce(
     run_id = new_run_id()
     inputs = {
         "inertia": inertia,
+        "inertia_range": inertia_range,
         "q0": list(map(float, q0)),
         "t_final": t_final,
         "n_samples": n_samples,
@@ -240,9 +256,20 @@ def reproduce(
         timings[name] = sets[name].timings["certify"] + sets[name].timings["simulate"]
 
     claims = check_claims(sets, rel_tol)
+    box = None
+    if inertia_range > 1:
+        from ._inertia_box import claims_over_inertia_box
+
+        t1 = time.perf_counter()
+        box = claims_over_inertia_box(
+            system, q_star, inertia_range, rel_tol, participation_threshold, claims,
+            progress=say.counter(f"claims over the inertia box [I / {inertia_range:g}, {inertia_range:g} I]"),
+        )  # fmt: skip
+        timings["inertia_box"] = time.perf_counter() - t1
     result = _write_outputs(
-        out_dir, run_id, inputs, system, sets, claims, q_star, q0, t_final, timings, say, figures=figures, T0=T0
-    )
+        out_dir, run_id, inputs, system, sets, claims, q_star, q0, t_final, timings, say, figures=figures, T0=T0,
+        inertia_box=box,
+    )  # fmt: skip
     say(f"done in {timings['total']:.1f} s (run {run_id})")
     return result
 
@@ -300,12 +327,14 @@ def _run_gain_set(name, cl, truth, x0, t_final, certify_kw, say, tag, *, first, 
 
 
 def _write_outputs(
-    out_dir, run_id, inputs, system, sets, claims, q_star, q0, t_final, timings, say, *, figures, T0
+    out_dir, run_id, inputs, system, sets, claims, q_star, q0, t_final, timings, say, *, figures, T0, inertia_box=None
 ) -> ReproduceResult:
     """Write rates.json, claims.json, the figures, the report and, last, manifest.json."""
     rel_tol, threshold, seed = inputs["rel_tol"], inputs["participation_threshold"], inputs["seed"]
     rates = _rates_json(system, sets, q_star, q0, t_final, threshold, rel_tol, seed)
     rates = {"run_id": run_id, **rates}
+    if inertia_box is not None:
+        rates["inertia_box"] = {k: inertia_box[k] for k in ("factor", "box", "basis", "bands")}
     # the run starts writing: an earlier run's files go first (documented names only), its manifest first of all,
     # so that a folder interrupted from here on has no manifest and is reported as incomplete
     os.makedirs(out_dir, exist_ok=True)
@@ -321,6 +350,7 @@ def _write_outputs(
             "rel_tol": rel_tol,
             "verdict_basis": "true local rates of the model",
             "claims": claims,
+            "inertia_box": inertia_box,
             "model_parameters": dict(system.params),
             "assumptions": list(system.assumptions),
         },
@@ -336,6 +366,7 @@ def _write_outputs(
         q0=list(map(float, q0)),
         t_final=t_final,
         timings=timings,
+        inertia_box=inertia_box,
     )
     ts = time.perf_counter()
     from ._figures import write_figures

@@ -112,6 +112,9 @@ class ReproduceResult:
     t_final : float
     timings : dict
         Seconds per stage and in total.
+    inertia_box : dict or None
+        The claims and rate bands for every inertia in ``[I / F, F I]``
+        (`pbctune._paper._inertia_box.claims_over_inertia_box`); None with ``inertia_range=1``.
     """
 
     out_dir: str
@@ -124,6 +127,7 @@ class ReproduceResult:
     q0: list
     t_final: float
     timings: dict
+    inertia_box: Any = None
 
     def table(self) -> str:
         """Plain-text table of the rates (1/s) and the claims."""
@@ -160,7 +164,21 @@ class ReproduceResult:
         lines.append("claims of Section 5 (in the model):")
         for c in self.claims:
             lines.append(f"  {c['verdict'].upper():5s}  {c['statement']}: {c['numbers']}")
+        if self.inertia_box is not None:
+            f = self.inertia_box["factor"]
+            lines.append("")
+            lines.append(f"the same claims for every inertia I_k in [I_k / {f:g}, {f:g} I_k] (true rates):")
+            for c in self.inertia_box["claims"]:
+                where = f" (changes near {_theta(c['boundary'])})" if c["boundary"] else ""
+                lines.append(
+                    f"  {c['box_verdict']:24s} {c['statement']}: margin {c['min_margin']:+.3g} .. "
+                    f"{c['max_margin']:+.3g}{where}"
+                )
         return "\n".join(lines)
+
+
+def _theta(theta) -> str:
+    return ", ".join(f"{k} = {v:.4g}" for k, v in theta.items())
 
 
 def _g(v, digits=5):

@@ -56,11 +56,14 @@ def cmd_reproduce(args):
     inertia = parse_vector(args.inertia, 3, "--inertia")
     q0 = parse_vector(args.q0, 3, "--q0")
     t_final = None if args.t is None else _positive(args.t, "--t")
+    inertia_range = _positive(args.inertia_range, "--inertia-range")
+    if inertia_range < 1:
+        raise PbcError(f"--inertia-range: a factor >= 1 (each inertia in [I / F, F I]); got {args.inertia_range!r}.")
     samples = _positive_int(args.samples, "--samples")
     verify = _positive_int(args.verify_samples, "--verify-samples")
     t0 = time.perf_counter()
     try:
-        res = _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify)
+        res = _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify, inertia_range)
     except OutputError as exc:
         raise OutputError(str(exc).replace("out_dir:", "--out:").replace(" (force=True)", "")) from None
     wall = time.perf_counter() - t0
@@ -75,10 +78,11 @@ def cmd_reproduce(args):
     return 0
 
 
-def _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify):
+def _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify, inertia_range=2.0):
     return reproduce(
         args.out,
         inertia=inertia,
+        inertia_range=inertia_range,
         q0=q0,
         t_final=t_final,
         n_samples=samples,
@@ -316,6 +320,13 @@ def register(subparsers):
     r.add_argument("--inertia", help="I1,I2,I3 in kg m^2 (default 0.03,0.016,0.006: an estimate, the paper omits them)")
     r.add_argument(
         "--q0", help="initial configuration q1,q2,q3 in rad, at rest (default -2.9,-0.45,0.01, the arm's rest pose)"
+    )
+    r.add_argument(
+        "--inertia-range",
+        dest="inertia_range",
+        default="2",
+        metavar="FACTOR",
+        help="also decide each claim for every inertia I_k in [I_k / FACTOR, FACTOR I_k] (default 2; 1: skip)",
     )
     r.add_argument("--t", help="simulation horizon in s (default 28 / slowest true rate, rounded up to 0.5 s)")
     r.add_argument("--samples", default="4096", help="interior design samples of each certificate (default 4096)")
