@@ -11,6 +11,7 @@ from .._errors import CertificateError, InputError
 from .._loop._spectra import local_rate
 from .._util._options import STRUCTURE_CHOICES, check_choice
 from .._util._progress import Progress
+from .._util._threads import one_blas_thread
 from ._canonical import canonical_form
 from ._empirical import _empirical
 from ._falsify import check_sample_plan, falsify_certificates
@@ -34,6 +35,7 @@ __all__ = ["certify"]
 AUTO_PROVE_MAX_DOF = 1
 
 
+@one_blas_thread
 def certify(
     closed_loop,
     region=None,
