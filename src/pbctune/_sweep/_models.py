@@ -9,13 +9,13 @@ that model reuses its compiled programs.
 from __future__ import annotations
 
 import functools
-import inspect
 import json
 import os
 from dataclasses import dataclass
 from typing import Callable, Union
 
 from .._errors import InputError, ModelError
+from .._loop._uncertain import builder_keywords
 
 __all__ = ["ModelRecipe", "recipe", "build_system"]
 
@@ -77,11 +77,6 @@ def _urdf_builder(path: str, **kw):
     return models.from_urdf(path, **kw)
 
 
-def _keywords(fn) -> tuple:
-    sig = inspect.signature(fn)
-    return tuple(p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
-
-
 @functools.lru_cache(maxsize=16)
 def _factory(name: str) -> Callable:
     """A user's builder, loaded once per process (a file is executed once, so its functions keep their identity
@@ -100,7 +95,7 @@ def _resolve(name: str):
 
     if name in _BUILDERS:
         fn = getattr(models, name)
-        kws = tuple(k for k in _keywords(fn) if k != "damping")
+        kws = tuple(k for k in builder_keywords(fn) if k != "damping")
         if name == "pelican":
             from ..models._classic import PELICAN_DEFAULTS
 
@@ -115,7 +110,7 @@ def _resolve(name: str):
         return functools.partial(_urdf_builder, path), _URDF_VARYING
     if ":" in name:
         fn = _factory(name)
-        return fn, _keywords(fn)
+        return fn, builder_keywords(fn)
     raise InputError(
         f"model {name!r} is not one a sweep can build: give one of {', '.join(_BUILDERS + _ROBOTS)}, robot:NAME, "
         "urdf:/path/file.urdf or 'module:function' / '/path/file.py:function' (a builder returning a "

@@ -14,10 +14,10 @@ import sys
 
 from .._errors import ModelError
 
-__all__ = ["load_factory"]
+__all__ = ["load_factory", "safe_name"]
 
 
-def _safe(name: str) -> str:
+def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "model"
 
 
@@ -40,7 +40,7 @@ def load_factory(text: str):
         path = os.path.abspath(where)
         if not os.path.isfile(path):
             raise ModelError(f"--model {text!r}: the file {where!r} does not exist; give the path of a .py file.")
-        modname = "pbctune_user_model_" + _safe(os.path.splitext(os.path.basename(path))[0])
+        modname = "pbctune_user_model_" + safe_name(os.path.splitext(os.path.basename(path))[0])
         spec = importlib.util.spec_from_file_location(modname, path)
         if spec is None or spec.loader is None:
             raise ModelError(f"--model {text!r}: {where!r} cannot be loaded as a Python module; give a .py file.")

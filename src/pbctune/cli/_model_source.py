@@ -32,14 +32,13 @@ from __future__ import annotations
 import argparse
 import inspect
 import os
-import re
 from typing import Optional
 
 import numpy as np
 
 from .._errors import ModelError, OptionError
 from .._tune._defaults import RULE_OMEGA, _midpoints, default_gains, default_pose
-from .._util._factory import load_factory
+from .._util._factory import load_factory, safe_name
 from .._util._parse import parse_vector
 from ._spec import ModelSpec
 
@@ -141,10 +140,6 @@ def _urdf_kw(args) -> dict:
     if getattr(args, "urdf_damping", False):
         kw["damping"] = True
     return kw
-
-
-def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "model"
 
 
 def joint_names(system) -> list:
@@ -276,7 +271,7 @@ def resolve_model(args, builtins: dict) -> ModelSpec:
             return from_urdf(_p, **_urdf_kw(a), **kw)
 
         stem = os.path.splitext(os.path.basename(str(urdf)))[0]
-        return _rule_spec("urdf_" + _safe(stem), build_urdf, f"URDF {urdf}", "urdf", urdf=build_urdf)
+        return _rule_spec("urdf_" + safe_name(stem), build_urdf, f"URDF {urdf}", "urdf", urdf=build_urdf)
     model = "pera" if model is None else str(model)
     if model.startswith("robot:"):
         name = model[len("robot:") :]
@@ -285,7 +280,7 @@ def resolve_model(args, builtins: dict) -> ModelSpec:
         def build(a, _n=name, **kw):
             return robot(_n, **_urdf_kw(a), **kw)
 
-        return _rule_spec("robot_" + _safe(name), build, f"{name} from example-robot-data", "robot", urdf=build)
+        return _rule_spec("robot_" + safe_name(name), build, f"{name} from example-robot-data", "robot", urdf=build)
     used = [k for k in _URDF_ONLY if getattr(args, k, None) not in (None, False)]
     if used:
         opts = ", ".join("--" + k.replace("_", "-") for k in used)
@@ -296,7 +291,7 @@ def resolve_model(args, builtins: dict) -> ModelSpec:
         return builtins[model]
     if ":" in model:
         return _rule_spec(
-            "factory_" + _safe(model.rpartition(":")[2]),
+            "factory_" + safe_name(model.rpartition(":")[2]),
             lambda a, _t=model: _call_factory(_t),
             f"factory {model}",
             "factory",

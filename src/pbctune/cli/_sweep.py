@@ -57,7 +57,7 @@ def _recipe_from_args(args, spec) -> tuple:
     absolute path (workers on other machines need the same file there).
     """
     from ._model_source import _urdf_kw
-    from ._ranges import parse_entry
+    from ._registry import _payload_parameter
 
     if spec.source == "built-in":
         params = _params_from_args(args, spec.name)
@@ -73,9 +73,8 @@ def _recipe_from_args(args, spec) -> tuple:
         name, params = f"{where}:{attr}", {}
     if spec.urdf is not None:
         params.update(_urdf_kw(args))
-        payload = getattr(args, "payload", None)
-        if payload is not None:  # a single value (closed_loop_from_args refused a range)
-            params["payload"] = parse_entry(payload, "--payload")
+        if getattr(args, "payload", None) is not None:  # one value: closed_loop_from_args refused a range
+            params.update(_payload_parameter(args, spec))
         if getattr(args, "payload_link", None) is not None:
             params["payload_link"] = args.payload_link
     return name, params

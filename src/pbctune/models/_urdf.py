@@ -108,29 +108,26 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
             ps.append(p)
         return jnp.stack(Rs), jnp.stack(ps)
 
-    def first_moments(R, p, theta):
-        """Body masses ``(n,)`` and first moments ``m_k c_k`` ``(n, 3)`` in the world frame (payload included)."""
-        h = mass[:, None] * (p + _mv(R, com_b))
+    sel = np.zeros(n) if payload_at is None else np.eye(n)[payload_at[0]]  # the body that holds the payload
+
+    def first_moments(R, p, theta, c):
+        """Body masses ``(n,)``, first moments ``(n, 3)`` (payload included) and the payload's point (or None)."""
+        h = mass[:, None] * c
         if payload_at is None:
-            return jnp.asarray(mass), h
+            return jnp.asarray(mass), h, None
         k, r = payload_at
-        sel = np.eye(n)[k]
         cp = p[k] + R[k] @ r
-        return mass + theta[0] * sel, h + theta[0] * sel[:, None] * cp
+        return mass + theta[0] * sel, h + theta[0] * sel[:, None] * cp, cp
 
     def bodies(R, p, theta):
         """Body masses, first moments and inertias about the world origin (world axes), payload included."""
-        c = p + _mv(R, com_b)
+        c = p + _mv(R, com_b)  # body centres of mass
         Ic = _mm(_mm(R, inertia_b), jnp.swapaxes(R, -1, -2))  # about the com, world axes
         cc = (c * c).sum(-1)
         Io = Ic + mass[:, None, None] * (cc[:, None, None] * eye - c[:, :, None] * c[:, None, :])
-        m, h = first_moments(R, p, theta)
-        if payload_at is not None:  # a point mass: inertia m_p (|c_p|^2 I - c_p c_p^T) about the origin
-            k, r = payload_at
-            sel = np.eye(n)[k]
-            cp = p[k] + R[k] @ r
-            Ip = (cp @ cp) * eye - jnp.outer(cp, cp)
-            Io = Io + theta[0] * sel[:, None, None] * Ip
+        m, h, cp = first_moments(R, p, theta, c)
+        if cp is not None:  # a point mass: inertia m_p (|c_p|^2 I - c_p c_p^T) about the origin
+            Io = Io + theta[0] * sel[:, None, None] * ((cp @ cp) * eye - jnp.outer(cp, cp))
         return m, h, Io
 
     def M(q, theta):
@@ -152,8 +149,8 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
 
     def _energy(q, theta):
         R, p = fk(q)
-        m, h = first_moments(R, p, theta)
-        return R, p, m, h, -(g * h.sum(0)).sum()
+        m, h, cp = first_moments(R, p, theta, p + _mv(R, com_b))
+        return R, p, m, h, cp, -(g * h.sum(0)).sum()
 
     @jax.custom_jvp
     def U(q, theta):
@@ -166,15 +163,14 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
         # with h^c_j, m^c_j the first moment and mass of the subtree; dU/dm_p = -g . c_p (U is linear in
         # m_p). Written in jnp, so it is itself differentiable (Hessians of U work by autodiff of this rule).
         (q, theta), (dq, dtheta) = primals, tangents
-        R, p, m, h, u = _energy(q, theta)
+        R, p, m, h, cp, u = _energy(q, theta)
         a = _mv(R, tree.axis)
         mass_c = anc @ m
         hC = (anc[:, :, None] * h[None]).sum(1)
         lever = jnp.where(is_rev[:, None], jnp.cross(a, hC - mass_c[:, None] * p), mass_c[:, None] * a)
         du = (-(lever * g).sum(-1) * dq).sum()
-        if payload_at is not None:
-            k, r = payload_at
-            du = du - (g * (p[k] + R[k] @ r)).sum() * dtheta[0]
+        if cp is not None:
+            du = du - (g * cp).sum() * dtheta[0]
         return u, du
 
     _, rnea, kinetic_terms = make_rnea(fk, bodies, tree, g, anc, is_rev, _mv)
