@@ -25,17 +25,15 @@ per certificate (``Certificate.falsifier``). This is a search, not a proof: `pro
 
 from __future__ import annotations
 
+import functools
 import time
-import warnings
-from typing import Any, Optional, overload
+from typing import Any
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import minimize
 
 from .._errors import SamplePlanError
+from ._local_search import _face_search, _Fn, _half, _in_region, _set_search, _sphere_search, _xs
 from ._region import Box
 
 __all__ = ["SamplePlanError", "check_sample_plan", "falsify_certificates", "face_minimum"]
@@ -67,93 +65,6 @@ def check_sample_plan(n, n_samples, n_boundary, n_verify, optimize) -> None:
                 f"falsifier to mean anything (defaults: n_samples=4096, n_boundary=2048, n_verify=16384). "
                 f"Give {key} >= {need}."
             )
-
-
-# ----------------------------------------------------------------------------- S, Sdot in region coordinates
-def _xs(cf):
-    return jnp.concatenate([jnp.asarray(cf.q_star), jnp.zeros(cf.n)])
-
-
-def _S_Sd(fam, z, th, coords):
-    """``S``, ``Sdot`` and ``||x - x*||^2`` (original coordinates) at region coordinates ``z``."""
-    cf = fam.cf
-    xs = _xs(cf)
-    if coords == "original":
-        dx = z
-        xc = cf.to_canonical(xs + z)
-    else:
-        xc = z
-        dx = cf.from_canonical(z) - xs
-    H, C, Hd, Cd, _ = fam.terms(xc)
-    return H + C @ th, Hd + Cd @ th, dx @ dx
-
-
-@eqx.filter_jit
-def _batch(fam, Z, th, coords):
-    return jax.vmap(lambda z: _S_Sd(fam, z, th, coords))(Z)
-
-
-class _Fn:
-    """One ``S`` (family, theta) on one region: batched values and single-point values with Jacobians."""
-
-    def __init__(self, fam, theta, region):
-        self.fam, self.th = fam, jnp.asarray(np.asarray(theta, float).reshape(-1))
-        self.coords = region.coordinates
-        self.evals = 0
-        self._cache = {}
-
-    def batch(self, Z):
-        Z = np.atleast_2d(np.asarray(Z, float))
-        out = [[], [], []]
-        size = 512  # one compiled size
-        for s in range(0, len(Z), size):
-            Zc = Z[s : s + size]
-            Zp = np.vstack([Zc, np.zeros((size - len(Zc), Z.shape[1]))]) if len(Zc) < size else Zc
-            S, Sd, r2 = _batch(self.fam, Zp, self.th, self.coords)
-            for o, a in zip(out, (S, Sd, r2)):
-                o.append(np.asarray(a)[: len(Zc)])
-        self.evals += len(Z)
-        return tuple(np.concatenate(o) for o in out)
-
-    def vj(self, z):
-        """``[S, -Sdot/(2S), S/|dx|^2]`` at ``z`` and their Jacobian (3, d) by central differences.
-
-        The 2d + 1 points go through the batched program (compiled once per structure, shared with
-        `batch`), so the local searches need no compiled Jacobian of their own (a jacfwd of Sdot
-        costs minutes of compilation per model on 2 cores). The searches only use the Jacobian to
-        move; every value they report is re-evaluated exactly by `batch`.
-        """
-        z = np.asarray(z, float)
-        key = z.tobytes()
-        hit = self._cache.get(key)
-        if hit is None:
-            d = len(z)
-            h = 1e-6 * np.maximum(1.0, np.abs(z))
-            Z = np.vstack([z, z + np.diag(h), z - np.diag(h)])
-            S, Sd, r2 = self.batch(Z)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                V = np.stack([S, -Sd / (2 * S), S / r2])  # (3, 2d + 1)
-            J = (V[:, 1 : d + 1] - V[:, d + 1 :]) / (2 * h)
-            hit = (V[:, 0], J)
-            self.evals += 1 - len(Z)  # count one evaluation per point asked for (batch counted them all)
-            if len(self._cache) > 64:
-                self._cache.clear()
-            self._cache[key] = hit
-        return hit
-
-
-@overload
-def _half(region: Box, n) -> np.ndarray: ...
-@overload
-def _half(region: object, n) -> Optional[np.ndarray]: ...
-def _half(region, n) -> Optional[np.ndarray]:
-    return np.asarray(region.half_widths(n), float) if isinstance(region, Box) else None
-
-
-def _in_region(region, n, Z):
-    if isinstance(region, Box):
-        return np.all(np.abs(Z) <= _half(region, n), axis=1)
-    return np.linalg.norm(Z, axis=1) <= region.radius
 
 
 # ----------------------------------------------------------------------------- faces: min S
@@ -192,8 +103,8 @@ def face_minimum(fn: _Fn, region, n, boundary_points, rng, HS, *, per_face=1, de
     if np.any(ok):
         i = int(np.argmin(np.where(ok, S, np.inf)))
         best_v, best_z = float(S[i]), cand[i]
-    runs = 0
     scale = max(abs(best_v), 1e-300) if np.isfinite(best_v) else 1.0
+    tasks = []
     if isinstance(region, Box):
         h = _half(region, n)
         d = 2 * n
@@ -204,60 +115,20 @@ def face_minimum(fn: _Fn, region, n, boundary_points, rng, HS, *, per_face=1, de
                 if not len(idx):
                     continue
                 starts = cand[idx[np.argsort(S[idx])[:per_face]]]
-                free = np.array([k for k in range(d) if k != j])
                 for i0, z0 in enumerate(starts):
                     if i0 > 0 and time.perf_counter() > deadline:
                         break  # the best start of every face is always searched
-
-                    def full(u, j=j, s=s, free=free):
-                        z = np.empty(d)
-                        z[free] = u * h[free]
-                        z[j] = s * h[j]
-                        return z
-
-                    def fg(u, full=full, free=free):
-                        v, J = fn.vj(full(u))
-                        g = J[0][free] * h[free] / scale
-                        if not np.isfinite(v[0]) or not np.all(np.isfinite(g)):
-                            return 1e300, np.zeros_like(u)
-                        return float(v[0] / scale), g
-
-                    res = minimize(
-                        fg,
-                        z0[free] / h[free],
-                        jac=True,
-                        method="L-BFGS-B",
-                        bounds=[(-1.0, 1.0)] * len(free),
-                        options={"maxiter": 200, "ftol": 1e-16, "gtol": 1e-13},
-                    )
-                    runs += 1
-                    z = full(np.clip(res.x, -1.0, 1.0))
-                    v = float(fn.batch(z[None])[0][0])
-                    if np.isfinite(v) and v < best_v:
-                        best_v, best_z = v, z
+                    tasks.append(functools.partial(_face_search, fn, h, j, s, z0, scale))
     else:
-        r = region.radius
         idx = np.argsort(np.where(ok, S, np.inf))[: 2 * per_face]
-        for z0 in cand[idx]:
-            if time.perf_counter() > deadline:
+        for i0, z0 in enumerate(cand[idx]):
+            if i0 > 0 and time.perf_counter() > deadline:
                 break
-
-            def fg_ball(y):
-                ny = np.linalg.norm(y)
-                z = r * y / ny
-                v, J = fn.vj(z)
-                # d z / d y = r (I - y y^T / |y|^2) / |y|
-                g = (r / ny) * (J[0] - (J[0] @ y) * y / ny**2)
-                if not np.isfinite(v[0]):
-                    return 1e300, np.zeros_like(y)
-                return float(v[0] / scale), g / scale
-
-            res = minimize(fg_ball, z0 / r, jac=True, method="BFGS", options={"maxiter": 200, "gtol": 1e-12})
-            runs += 1
-            z = r * res.x / np.linalg.norm(res.x)
-            v = float(fn.batch(z[None])[0][0])
-            if np.isfinite(v) and v < best_v:
-                best_v, best_z = v, z
+            tasks.append(functools.partial(_sphere_search, fn, region.radius, z0, scale))
+    for v, z in fn.lockstep(tasks):  # in task order: the same minimum as one search after the other
+        if np.isfinite(v) and v < best_v:
+            best_v, best_z = v, z
+    runs = len(tasks)
     return best_v, best_z, runs
 
 
@@ -301,90 +172,19 @@ def _level_boundary_points(fn: _Fn, region, n, level, rng, count=512):
     return np.vstack([(f * T)[:, None] * Dk for f in fr])
 
 
-def _repair(fn, region, n, level, z):
-    """``z`` moved into ``{S <= c}`` and the region: clipped to the box, then shrunk along its ray."""
-    z = np.asarray(z, float)
-    if isinstance(region, Box):
-        h = _half(region, n)
-        z = np.clip(z, -h, h)
-    else:
-        nz = np.linalg.norm(z)
-        if nz > region.radius:
-            z = z * region.radius / nz
-    S = fn.batch(z[None])[0][0]
-    if S <= level:
-        return z
-    lo, hi = 0.0, 1.0
-    for _ in range(3):  # 63 trial scalings per call: the largest prefix of the ray in the set
-        t = np.linspace(lo, hi, 65)[1:-1]
-        St = fn.batch(t[:, None] * z[None])[0]
-        bad = ~(St <= level)
-        k = int(np.argmax(bad)) if np.any(bad) else len(t)
-        lo, hi = (t[k - 1] if k > 0 else lo), (t[k] if k < len(t) else hi)
-    return lo * z
+def _minimize_in_set(fn: _Fn, region, n, level, searches, deadline, min_starts=4):
+    """Local minimizations on ``{S <= c}``, all in lockstep (`_Fn.lockstep`).
 
-
-def _minimize_in_set(fn: _Fn, region, n, level, starts, which, sign, deadline, maxiter=40, min_starts=4):
-    """Local minimization of ``sign * vals[which]`` (1: ``-Sdot/(2S)``, 2: ``S/|dx|^2``) on ``{S <= c}``.
-
-    Returns the final points (repaired into the set) of each start.
+    ``searches`` lists ``(start, which, sign, maxiter)``: minimize ``sign * vals[which]`` (1:
+    ``-Sdot/(2S)``, 2: ``S/|dx|^2``). Returns the final points (repaired into the set) in that order;
+    past ``deadline``, only the first ``min_starts`` searches run.
     """
-    d = 2 * n
-    h = _half(region, n) if isinstance(region, Box) else np.full(d, region.radius)
-    out = []
-    for i0, z0 in enumerate(starts):
+    tasks = []
+    for i0, (z0, which, sign, maxiter) in enumerate(searches):
         if i0 >= min_starts and time.perf_counter() > deadline:
             break  # the first min_starts starts are always searched
-        # scaled by the start's own size (a state far inside a large region is searched at its scale)
-        a = np.abs(z0)
-        sc = np.minimum(h, np.maximum(a, 0.1 * np.max(a / h) * h))
-        sc = np.where(sc > 0, sc, h)
-
-        def obj(u, sc=sc):
-            v, _ = fn.vj(u * sc)
-            return float(sign * v[which]) if np.isfinite(v[which]) else 1e300
-
-        def jac(u, sc=sc):
-            v, J = fn.vj(u * sc)
-            g = sign * J[which] * sc
-            return g if np.all(np.isfinite(g)) else np.zeros(d)
-
-        cons = [
-            {
-                "type": "ineq",
-                "fun": lambda u, sc=sc: float((level - fn.vj(u * sc)[0][0]) / level),
-                "jac": lambda u, sc=sc: -fn.vj(u * sc)[1][0] * sc / level,
-            }
-        ]
-        if isinstance(region, Box):
-            bounds = [(-b, b) for b in h / sc]
-        else:
-            r2 = region.radius**2
-            cons.append(
-                {
-                    "type": "ineq",
-                    "fun": lambda u, sc=sc: 1.0 - float((u * sc) @ (u * sc)) / r2,
-                    "jac": lambda u, sc=sc: -2 * u * sc**2 / r2,
-                }
-            )
-            bounds = None
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                res = minimize(
-                    obj,
-                    z0 / sc,
-                    jac=jac,
-                    method="SLSQP",
-                    bounds=bounds,
-                    constraints=cons,
-                    options={"maxiter": maxiter, "ftol": 1e-12},
-                )
-                u = res.x
-            except (ValueError, ArithmeticError):
-                u = z0 / sc
-        out.append(_repair(fn, region, n, level, u * sc))
-    return np.array(out).reshape(-1, d)
+        tasks.append(functools.partial(_set_search, fn, region, n, level, np.asarray(z0, float), which, sign, maxiter))
+    return np.array(fn.lockstep(tasks)).reshape(-1, 2 * n)
 
 
 def _tiny(region, n, Z):
@@ -393,9 +193,12 @@ def _tiny(region, n, Z):
     return np.max(np.abs(Z) / np.minimum(h, 1.0), axis=1) < 1e-5
 
 
-def _attack_rate(fn, region, n, level, rate, pool, rng, deadline, n_starts=8):
-    """Smallest ``-Sdot/(2S)`` found on ``{S <= c}``: ``(value, point, local searches)``."""
-    S, Sd, _ = fn.batch(pool)
+def _attack_rate(fn, region, n, level, rate, pool, pool_values, rng, deadline, n_starts=8):
+    """Smallest ``-Sdot/(2S)`` found on ``{S <= c}``: ``(value, point, local searches)``.
+
+    ``pool_values``: ``fn.batch(pool)`` (shared with `_attack_envelope`).
+    """
+    S, Sd, _ = pool_values
     inside = (S <= level) & _in_region(region, n, pool) & ~_tiny(region, n, pool) & (S > 0)
     r = np.where(inside, -Sd / (2 * np.where(S > 0, S, 1.0)), np.inf)
     best = np.argsort(r)[:n_starts]
@@ -406,7 +209,7 @@ def _attack_rate(fn, region, n, level, rate, pool, rng, deadline, n_starts=8):
     for rnd in range(2):
         if not len(starts) or (rnd > 0 and time.perf_counter() > deadline):
             break
-        Z = _minimize_in_set(fn, region, n, level, starts, 1, 1.0, deadline)
+        Z = _minimize_in_set(fn, region, n, level, [(z0, 1, 1.0, 40) for z0 in starts], deadline)
         runs += len(Z)
         if not len(Z):
             break
@@ -426,9 +229,9 @@ def _attack_rate(fn, region, n, level, rate, pool, rng, deadline, n_starts=8):
     return best_v, best_z, runs
 
 
-def _attack_envelope(fn, region, n, level, pool, deadline):
+def _attack_envelope(fn, region, n, level, pool, pool_values, deadline):
     """``(min, max)`` of ``S/|dx|^2`` found on ``{S <= c}`` (local searches from the extreme samples)."""
-    S, _, r2 = fn.batch(pool)
+    S, _, r2 = pool_values
     inside = (S <= level) & _in_region(region, n, pool) & ~_tiny(region, n, pool) & (r2 > 0)
     if not np.any(inside):
         return np.inf, 0.0
@@ -436,14 +239,15 @@ def _attack_envelope(fn, region, n, level, pool, deadline):
     lo_i = np.argsort(np.where(inside, k, np.inf))[:2]
     hi_i = np.argsort(np.where(inside, -k, np.inf))[:2]
     kmin, kmax = float(np.nanmin(k)), float(np.nanmax(k))
-    for idx, sign in ((lo_i, 1.0), (hi_i, -1.0)):
-        Z = _minimize_in_set(fn, region, n, level, pool[idx], 2, sign, deadline, maxiter=20, min_starts=2)
-        if len(Z):
-            S2, _, r22 = fn.batch(Z)
-            ok = (S2 <= level) & (r22 > 0) & ~_tiny(region, n, Z)
-            if np.any(ok):
-                kk = S2[ok] / r22[ok]
-                kmin, kmax = min(kmin, float(kk.min())), max(kmax, float(kk.max()))
+    # both directions in one lockstep (the first two starts of each always run)
+    searches = [(z0, 2, 1.0, 20) for z0 in pool[lo_i]] + [(z0, 2, -1.0, 20) for z0 in pool[hi_i]]
+    Z = _minimize_in_set(fn, region, n, level, searches, deadline, min_starts=len(searches))
+    if len(Z):
+        S2, _, r22 = fn.batch(Z)
+        ok = (S2 <= level) & (r22 > 0) & ~_tiny(region, n, Z)
+        if np.any(ok):
+            kk = S2[ok] / r22[ok]
+            kmin, kmax = min(kmin, float(kk.min())), max(kmax, float(kk.max()))
     return kmin, kmax
 
 
@@ -522,7 +326,8 @@ def falsify_certificates(cf, fams, region, sample_sets, certificates, local_hess
         rc.level = new_level
         # (2) the rate on {S <= c}
         pool = np.vstack([Z[~onb], _level_boundary_points(fn, region, n, rc.level, rng)])
-        vmin, vz, rr = _attack_rate(fn, region, n, rc.level, rc.rate, pool, rng, deadline + per)
+        pool_values = fn.batch(pool)
+        vmin, vz, rr = _attack_rate(fn, region, n, rc.level, rc.rate, pool, pool_values, rng, deadline + per)
         info["rate_searches"] = int(rr)
         info["min_rate_found"] = float(vmin) if np.isfinite(vmin) else None
         if vz is not None and np.isfinite(vmin):
@@ -536,7 +341,7 @@ def falsify_certificates(cf, fams, region, sample_sets, certificates, local_hess
             )
         # (3) the envelope constants
         if rc.k1 is not None and rc.k2 is not None:
-            kmin, kmax = _attack_envelope(fn, region, n, rc.level, pool, deadline + per)
+            kmin, kmax = _attack_envelope(fn, region, n, rc.level, pool, pool_values, deadline + per)
             info["k1_claimed"], info["k2_claimed"] = float(rc.k1), float(rc.k2)
             if kmin < rc.k1:
                 rc.k1 = float(kmin)
