@@ -67,6 +67,42 @@ def _golden_max(f, a, b, iters=40):
     return (c, fc) if fc >= fd else (d, fd)
 
 
+#: Points per call of the vectorized searches over eps: one block of `min_eig_values` holds 16 eps values.
+_GRID = 16
+
+
+def _grid_max(f_many, a, b, rel_tol=4e-9):
+    """Maximize a unimodal ``f`` on ``[a, b]`` by nested grids of 16 points; returns ``(x, f(x))``.
+
+    ``f_many(xs)`` evaluates ``f`` at a vector of points in one call (``mu`` at 16 values of eps costs one
+    block of `min_eig_values`, the price of one). Each call shrinks the bracket around the best point to two
+    grid steps (a factor 7.5), so the golden section's 40 sequential calls become 10.
+    """
+    best_x, best_f = a, -np.inf
+    width0 = b - a
+    while b - a > rel_tol * width0:
+        xs = np.linspace(a, b, _GRID)
+        fs = np.asarray(f_many(xs), float)
+        k = int(np.argmax(np.where(np.isnan(fs), -np.inf, fs)))
+        if fs[k] > best_f:
+            best_x, best_f = float(xs[k]), float(fs[k])
+        a, b = xs[max(k - 1, 0)], xs[min(k + 1, _GRID - 1)]
+    return best_x, best_f
+
+
+def _last_positive(f_many, lo, hi, iters=10):
+    """``lo`` moved up to (within ``(hi/lo)^(17^-iters)``) the end of the interval where a concave ``f > 0``.
+
+    ``f(lo) > 0`` on entry; 16 geometric points per call (10 calls: the bracket shrinks by 17^10 ~ 2^41).
+    """
+    for _ in range(iters):
+        xs = np.geomspace(lo, hi, _GRID + 2)[1:-1]
+        pos = np.asarray(f_many(xs)) > 0
+        k = int(np.argmin(pos)) if not pos.all() else _GRID  # first non-positive (concave: positives first)
+        lo, hi = (xs[k - 1] if k > 0 else lo), (xs[k] if k < _GRID else hi)
+    return lo
+
+
 class _Mu:
     """``mu(eps) = min_k lambda_min(P0_k + eps P1_k)`` over the samples, with an active set.
 
@@ -84,6 +120,10 @@ class _Mu:
 
     def __call__(self, eps):
         return float(min_eig_over(self.aP0, self.aP1, eps)[0])
+
+    def many(self, eps):
+        """``mu`` on the active set at each value of the vector ``eps`` (one call per 16 values)."""
+        return min_eig_over(self.aP0, self.aP1, np.asarray(eps, float))
 
     def exact(self, eps):
         return float(min_eig_over(self.P0, self.P1, eps)[0])
@@ -122,29 +162,26 @@ def _paper_and_corrected(d, origin, on_boundary, *, beta_min, beta_max, A_norm, 
         return paper, corrected, float("nan"), 0.0, eps_k1
     # mu is concave in eps: its positive set is an interval; refine its right end
     j = pos[-1]
-    lo_e, hi_e = grid[j], grid[min(j + 1, len(grid) - 1)]
-    for _ in range(40):
-        mid = np.sqrt(lo_e * hi_e)
-        lo_e, hi_e = (mid, hi_e) if mu(mid) > 0 else (lo_e, mid)
+    lo_e = _last_positive(mu.many, grid[j], grid[min(j + 1, len(grid) - 1)])
     while mu.exact(lo_e) <= 0 and lo_e > grid[pos[0]]:
         lo_e *= 0.98
     eps_hi = lo_e
 
     def paper_f(le):
         e = np.exp(le)
-        return beta_max * mu(e) / (1 + e * A_norm * beta_max)
+        return beta_max * mu.many(e) / (1 + e * A_norm * beta_max)
 
-    le, _ = _golden_max(paper_f, np.log(grid[pos[0]]) - 2, np.log(eps_hi))
+    le, _ = _grid_max(paper_f, np.log(grid[pos[0]]) - 2, np.log(eps_hi))
     paper.epsilon = float(np.exp(le))
     mu_paper = mu.exact(paper.epsilon)
     paper.rate = float(beta_max * mu_paper / (1 + paper.epsilon * A_norm * beta_max))
 
     def corr_f(le):
         e = np.exp(le)
-        return mu(e) * beta_min**2 / (beta_max * (1 + e * Phi_norm * beta_max))
+        return mu.many(e) * beta_min**2 / (beta_max * (1 + e * Phi_norm * beta_max))
 
     top = min(eps_hi, eps_k1 * (1 - 1e-9))
-    le, _ = _golden_max(corr_f, np.log(top) - 30, np.log(top))
+    le, _ = _grid_max(corr_f, np.log(top) - 30, np.log(top))
     e = float(np.exp(le))
     val = mu.exact(e) * beta_min**2 / (beta_max * (1 + e * Phi_norm * beta_max))
     if val > 0:
