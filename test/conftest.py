@@ -13,11 +13,7 @@ Compilation dominates the cost of these tests on a small CPU, so:
 
 from __future__ import annotations
 
-import os
-
-os.environ["PBCTUNE_CACHE_DIR"] = "off"  # no persistent compilation cache: tests neither need nor write one
-
-import functools  # noqa: E402
+import functools
 
 import jax
 import jax.numpy as jnp

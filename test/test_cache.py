@@ -56,8 +56,18 @@ def test_warm_start_from_the_default_folder_without_alarming_messages(tmp_path):
 
 
 def test_off_disables_and_a_folder_moves_the_cache(monkeypatch, tmp_path):
-    monkeypatch.setenv("PBCTUNE_CACHE_DIR", "off")
-    assert _config.enable_cache() is None and _config.cache_dir() is None
+    import jax
+
+    before = jax.config.values.get("jax_compilation_cache_dir")  # the test session's cache (conftest.py)
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        monkeypatch.setenv("PBCTUNE_CACHE_DIR", "off")
+        assert _config.enable_cache() is None and _config.cache_dir() is None
+        monkeypatch.setenv("PBCTUNE_CACHE_DIR", str(tmp_path / "moved"))
+        assert _config.enable_cache() == str(tmp_path / "moved") == _config.cache_dir()
+        assert os.path.isdir(tmp_path / "moved")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
 
 
 def test_cache_setting_reads_the_environment(monkeypatch, tmp_path):
@@ -99,9 +109,12 @@ def test_cache_off_info_and_clear(monkeypatch, capsys):
     assert "the compilation cache is off" in capsys.readouterr().err
 
 
-def test_the_test_suite_runs_without_a_persistent_cache():
-    assert os.environ["PBCTUNE_CACHE_DIR"] == "off"
-    assert _config.cache_dir() is None
+def test_the_test_session_shares_one_fresh_cache():
+    """conftest.py: every process of a test run uses the session's own folder, never the user's cache."""
+    folder = os.environ["PBCTUNE_TEST_CACHE"]
+    assert os.environ["PBCTUNE_CACHE_DIR"] == folder
+    if folder.lower() != "off":
+        assert _config.cache_dir() == folder != _config.default_cache_dir()
 
 
 @pytest.mark.parametrize("argv", [["cache"], ["cache", "purge"]])
