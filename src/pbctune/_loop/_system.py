@@ -7,6 +7,7 @@ differentiation.
 
 from __future__ import annotations
 
+import string
 from typing import Callable, Optional
 
 import equinox as eqx
@@ -18,6 +19,13 @@ from .._errors import EquilibriumError, ModelError
 from .._util._linalg import mm, spd_inverse, sym
 
 __all__ = ["MechanicalSystem"]
+
+
+class _NamedFields(string.Formatter):
+    """`str.format` whose field names are whole parameter names (``{panda_link3.mass:g}`` names one key)."""
+
+    def get_field(self, field_name, args, kwargs):
+        return kwargs[field_name], field_name
 
 
 def _left_annihilator(G: np.ndarray) -> np.ndarray:
@@ -225,7 +233,8 @@ class MechanicalSystem(eqx.Module):
         """Modelling assumptions a report must state (templates filled in with `params` for a ``theta`` system)."""
         if not self.theta_names:
             return self.assumption_templates
-        return tuple(a.format(**self.params) for a in self.assumption_templates)
+        fill = _NamedFields()
+        return tuple(fill.format(a, **self.params) for a in self.assumption_templates)
 
     def _M(self, q):
         return self.M_fn(q, self.theta) if self.theta_names else self.M_fn(q)

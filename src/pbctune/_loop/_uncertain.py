@@ -111,7 +111,14 @@ class ParameterBox:
 
 
 def builder_keywords(builder: Callable) -> tuple:
-    """The keyword parameters a model builder takes (``pera``: ``I1, I2, I3, m2, dc2, g, damping``)."""
+    """The keyword parameters a model builder takes (``pera``: ``I1, I2, I3, m2, dc2, g, damping``).
+
+    A builder whose parameter names are not Python identifiers (a URDF link's ``panda_link3.mass``,
+    `pbctune.models.urdf_builder`) lists them in its attribute ``keywords``.
+    """
+    listed = getattr(builder, "keywords", None)
+    if listed is not None:
+        return tuple(str(k) for k in listed)
     sig = inspect.signature(builder)
     return tuple(p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
 

@@ -32,8 +32,8 @@ MODEL_OPTIONS = {
     "pera": _PID + ("inertia", "param"),
     "pendulum": _PID + ("param",),
     "pelican": _PID + ("param",),
-    "panda": _PID + ("payload", "payload_link"),
-    "ur5": _PID + ("payload", "payload_link"),
+    "panda": _PID + ("payload", "payload_link", "param"),
+    "ur5": _PID + ("payload", "payload_link", "param"),
     "iwp": _IDA,
     "ball_and_beam": _IDA,
 }
@@ -46,8 +46,8 @@ def applicable_options(spec) -> tuple:
     if getattr(spec, "source", "built-in") == "built-in" and spec.name in MODEL_OPTIONS:
         return MODEL_OPTIONS[spec.name]
     base = CONTROLLER_OPTIONS.get(spec.controller, _PID)
-    if getattr(spec, "urdf", None) is not None:  # --urdf FILE, robot:NAME: a payload can be attached
-        return base + ("payload", "payload_link")
+    if getattr(spec, "urdf", None) is not None:  # --urdf FILE, robot:NAME: a payload, link parameters
+        return base + ("payload", "payload_link", "param")
     return base
 
 

@@ -43,11 +43,13 @@ def nominal_value(default: float, lo: float, hi: float) -> float:
     return float(default) if lo <= default <= hi else 0.5 * (lo + hi)
 
 
-def parameter_ranges(args, model_name: str, source: str) -> dict:
+def parameter_ranges(args, model_name: str, source: str, urdf: bool = False) -> dict:
     """The ranges given by ``--inertia`` (PERA) and ``--param NAME=lo:hi``, by builder keyword.
 
-    Fixed values given with ``--param NAME=V`` are returned as plain floats. Raises `OptionError`
-    for a model that takes no ranges and `InputError` for malformed entries or repeated names.
+    Fixed values given with ``--param NAME=V`` are returned as plain floats. For URDF arms
+    (``urdf``) the names are link parameters ``LINK.KIND`` (`pbctune.models.from_urdf`). Raises
+    `OptionError` for a model that takes no ranges and `InputError` for malformed entries or
+    repeated names.
     """
     out: dict = {}
     inertia = getattr(args, "inertia", None)
@@ -65,10 +67,18 @@ def parameter_ranges(args, model_name: str, source: str) -> dict:
             raise InputError(f"--param {entry!r}: expected NAME=lo:hi or NAME=value (e.g. --param m2=0.8:1.5).")
         name, _, value = entry.partition("=")
         name = name.strip()
-        if source != "built-in" or model_name not in RANGE_MODELS:
+        if urdf:
+            if "." not in name:
+                raise InputError(
+                    f"--param {name}: a URDF arm's parameters are link inertials LINK.KIND, KIND one of "
+                    "mass, com_x, com_y, com_z, ixx, iyy, izz, ixy, ixz, iyz (e.g. --param panda_link3.mass=2.5:3.5); "
+                    "a payload is --payload KG or lo:hi."
+                )
+        elif source != "built-in" or model_name not in RANGE_MODELS:
             raise OptionError(
-                f"--param applies to the built-in models {', '.join(RANGE_MODELS)}; got --model {model_name} "
-                f"({source}). Build other models with their parameters in a factory (--model file.py:f)."
+                f"--param applies to the built-in models {', '.join(RANGE_MODELS)} and to URDF arms (link "
+                f"inertials LINK.KIND); got --model {model_name} ({source}). Build other models with their "
+                "parameters in a factory (--model file.py:f)."
             )
         if name in out:
             raise InputError(f"--param {name}: given twice (or also by --inertia).")

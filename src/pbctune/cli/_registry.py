@@ -158,9 +158,14 @@ def _given_parameters(args, spec) -> tuple:
     from .. import models
     from ._ranges import RANGE_MODELS, check_builder_keywords, parameter_ranges
 
-    given = parameter_ranges(args, spec.name, spec.source)
-    if getattr(args, "payload", None) is not None or getattr(args, "payload_link", None) is not None:
-        return _payload_parameter(args, spec), _PayloadBuilder(spec, args)
+    given = parameter_ranges(args, spec.name, spec.source, urdf=spec.urdf is not None)
+    payload = getattr(args, "payload", None) is not None or getattr(args, "payload_link", None) is not None
+    if spec.urdf is not None and (payload or given):
+        if payload:
+            given = {**_payload_parameter(args, spec), **given}
+        builder = _urdf_builder(spec, args, tuple(k for k in given if k != "payload"), payload)
+        builder()  # refuses unknown links and kinds by name (ModelError)
+        return given, builder
     if not given:
         return {}, None
     builder = getattr(models, RANGE_MODELS[spec.name])
@@ -185,16 +190,17 @@ def _payload_parameter(args, spec) -> dict:
     return {"payload": v}
 
 
-class _PayloadBuilder:
-    """``builder(payload=0.0)``: the URDF arm of the command line with a payload of that mass (kg)."""
+def _urdf_builder(spec, args, link_names: tuple, payload: bool):
+    """`UrdfBuilder` of the command line's URDF arm (its --lock, --gravity, --payload-link)."""
+    from ..models import UrdfBuilder
 
-    def __init__(self, spec, args):
-        self.spec, self.args = spec, args
-        self.__name__ = spec.name
+    def build(**kw):
+        if payload:
+            kw["payload_link"] = getattr(args, "payload_link", None)
+        return spec.urdf(args, **kw)
 
-    def __call__(self, payload: float = 0.0):
-        link = getattr(self.args, "payload_link", None)
-        return self.spec.urdf(self.args, payload=payload, payload_link=link)
+    build.__name__ = spec.name
+    return UrdfBuilder(build, link_names, payload)
 
 
 def parameter_ranges_from_args(args, spec) -> tuple:
@@ -213,7 +219,7 @@ def _nominal_system(args, spec, allow_ranges):
 
     given, builder = _given_parameters(args, spec)
     ranges = {k: v for k, v in given.items() if isinstance(v, tuple)}
-    if not (getattr(args, "param", None) or "payload" in given or ranges):
+    if not (getattr(args, "param", None) or "payload" in given or ranges or hasattr(builder, "link_names")):
         return None  # plain --inertia numbers (or nothing): the model's own build
     if ranges and not allow_ranges:
         raise OptionError(

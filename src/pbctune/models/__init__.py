@@ -2,7 +2,8 @@
 
 Classic fully actuated arms (`pera`, `pendulum`, `pelican`), underactuated
 benchmarks with their IDA-PBC designs (`inertia_wheel_pendulum`,
-`ball_and_beam`), and real robots from URDF (`from_urdf`, `robot`).
+`ball_and_beam`), and real robots from URDF (`from_urdf`, `robot`; `urdf_builder` for
+uncertain payloads and link inertials).
 """
 
 from ._classic import PERA_INERTIA_ASSUMPTION, pelican, pendulum, pera
@@ -14,6 +15,7 @@ from ._underactuated import (
     iwp_ida_pbc,
 )
 from ._urdf import from_urdf
+from ._urdf_builder import UrdfBuilder, urdf_builder
 
 __all__ = [
     "pera",
@@ -25,6 +27,8 @@ __all__ = [
     "ball_and_beam",
     "ball_and_beam_ida_pbc",
     "from_urdf",
+    "urdf_builder",
+    "UrdfBuilder",
     "robot",
     "robot_urdf_path",
     "pinocchio_model",

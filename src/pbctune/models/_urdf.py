@@ -39,6 +39,8 @@ import numpy as np
 from .._errors import ModelError
 from .._loop._system import MechanicalSystem
 from ._rnea import make_rnea
+from ._urdf_params import body_inertials_fn
+from ._urdf_params import link_parameters as link_parameters_of
 from ._urdf_parse import _build_tree, _read_xml, _skew, _Tree
 
 __all__ = ["from_urdf", "urdf_dynamics"]
@@ -54,17 +56,8 @@ def _mv(A, b):
     return (A * b[..., None, :]).sum(-1)
 
 
-def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
-    """Return ``(M, U, fk, rnea, kinetic_terms)`` JAX functions of ``(q, theta)`` for the static ``tree``.
-
-    ``theta`` is the array of the model's varying parameters: ``[m_p]`` (the
-    payload mass, kg) when ``payload_at = (body, r)`` places a point mass at
-    ``r`` in the frame of ``body``, else an empty array that is not used.
-
-    Small products are written as broadcast sums rather than ``dot`` calls:
-    for 3x3 blocks XLA fuses them, which is several times faster under
-    `jax.vmap` and compiles faster.
-    """
+def _forward_kinematics(tree: _Tree):
+    """``fk(q) -> (R (n,3,3), p (n,3))``: world rotations and origins of the body frames (a static loop)."""
     n = len(tree.joint_names)
     parent = list(tree.parent)
     is_rev = np.array([t != "prismatic" for t in tree.joint_types])
@@ -74,18 +67,6 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
     B1 = B0 @ K
     B2 = B0 @ K @ K
     axis_p = np.einsum("kab,kb->ka", B0, tree.axis)  # joint axis in the parent body frame
-    # anc[i, j] = 1 if body i is an ancestor of (or equal to) body j
-    anc = np.zeros((n, n))
-    for j in range(n):
-        i = j
-        while i >= 0:
-            anc[i, j] = 1.0
-            i = parent[i]
-    mass = tree.mass
-    com_b = tree.com
-    inertia_b = tree.inertia
-    g = np.asarray(gravity, dtype=np.float64)
-    eye = np.eye(3)
 
     def fk(q):
         """World rotations ``(n,3,3)`` and origins ``(n,3)`` of the body frames."""
@@ -108,24 +89,63 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
             ps.append(p)
         return jnp.stack(Rs), jnp.stack(ps)
 
+    return fk
+
+
+def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None, link_names: tuple = ()):
+    """Return ``(M, U, fk, rnea, kinetic_terms)`` JAX functions of ``(q, theta)`` for the static ``tree``.
+
+    ``theta`` is the array of the model's varying parameters: ``[m_p]`` (the
+    payload mass, kg) when ``payload_at = (body, r)`` places a point mass at
+    ``r`` in the frame of ``body``, then the link parameters ``link_names``
+    (``LINK.KIND``, `_urdf_params`); an empty array that is not used when there are none.
+
+    Small products are written as broadcast sums rather than ``dot`` calls:
+    for 3x3 blocks XLA fuses them, which is several times faster under
+    `jax.vmap` and compiles faster.
+    """
+    n = len(tree.joint_names)
+    parent = list(tree.parent)
+    is_rev = np.array([t != "prismatic" for t in tree.joint_types])
+    fk = _forward_kinematics(tree)
+    # anc[i, j] = 1 if body i is an ancestor of (or equal to) body j
+    anc = np.zeros((n, n))
+    for j in range(n):
+        i = j
+        while i >= 0:
+            anc[i, j] = 1.0
+            i = parent[i]
+    # per body: mass, first moment and inertia about its origin, in its frame (functions of theta)
+    body_inertials = body_inertials_fn(tree, tuple(link_names), 1 if payload_at is not None else 0)
+    g = np.asarray(gravity, dtype=np.float64)
+    eye = np.eye(3)
+
     sel = np.zeros(n) if payload_at is None else np.eye(n)[payload_at[0]]  # the body that holds the payload
 
-    def first_moments(R, p, theta, c):
-        """Body masses ``(n,)``, first moments ``(n, 3)`` (payload included) and the payload's point (or None)."""
-        h = mass[:, None] * c
+    def first_moments(R, p, theta, mb, hb):
+        """Body masses ``(n,)``, first moments about the world origin ``(n, 3)`` (payload included), the payload's point."""
+        h = mb[:, None] * p + _mv(R, hb)
         if payload_at is None:
-            return jnp.asarray(mass), h, None
+            return mb, h, None
         k, r = payload_at
         cp = p[k] + R[k] @ r
-        return mass + theta[0] * sel, h + theta[0] * sel[:, None] * cp, cp
+        return mb + theta[0] * sel, h + theta[0] * sel[:, None] * cp, cp
 
     def bodies(R, p, theta):
         """Body masses, first moments and inertias about the world origin (world axes), payload included."""
-        c = p + _mv(R, com_b)  # body centres of mass
-        Ic = _mm(_mm(R, inertia_b), jnp.swapaxes(R, -1, -2))  # about the com, world axes
-        cc = (c * c).sum(-1)
-        Io = Ic + mass[:, None, None] * (cc[:, None, None] * eye - c[:, :, None] * c[:, None, :])
-        m, h, cp = first_moments(R, p, theta, c)
+        mb, hb, Ib = body_inertials(theta)
+        hw = _mv(R, hb)  # first moments about the body origins, world axes
+        pp = (p * p).sum(-1)
+        ph = (p * hw).sum(-1)
+        # parallel axes from the body origin to the world origin: sum m (|r|^2 E - r r^T) with r = p + y
+        Io = (
+            _mm(_mm(R, Ib), jnp.swapaxes(R, -1, -2))
+            + mb[:, None, None] * (pp[:, None, None] * eye - p[:, :, None] * p[:, None, :])
+            + 2.0 * ph[:, None, None] * eye
+            - p[:, :, None] * hw[:, None, :]
+            - hw[:, :, None] * p[:, None, :]
+        )
+        m, h, cp = first_moments(R, p, theta, mb, hb)
         if cp is not None:  # a point mass: inertia m_p (|c_p|^2 I - c_p c_p^T) about the origin
             Io = Io + theta[0] * sel[:, None, None] * ((cp @ cp) * eye - jnp.outer(cp, cp))
         return m, h, Io
@@ -149,7 +169,8 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
 
     def _energy(q, theta):
         R, p = fk(q)
-        m, h, cp = first_moments(R, p, theta, p + _mv(R, com_b))
+        mb, hb, _ = body_inertials(theta)
+        m, h, cp = first_moments(R, p, theta, mb, hb)
         return R, p, m, h, cp, -(g * h.sum(0)).sum()
 
     @jax.custom_jvp
@@ -161,7 +182,8 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
         # analytic gradient (the gravity torque): for a revolute joint j with world axis a_j through p_j,
         # dU/dq_j = -g . (a_j x (h^c_j - m^c_j p_j)); for a prismatic joint dU/dq_j = -m^c_j g . a_j,
         # with h^c_j, m^c_j the first moment and mass of the subtree; dU/dm_p = -g . c_p (U is linear in
-        # m_p). Written in jnp, so it is itself differentiable (Hessians of U work by autodiff of this rule).
+        # m_p); the link parameters enter through the bodies' m and h (U is linear in them). Written in
+        # jnp, so it is itself differentiable (Hessians of U work by autodiff of this rule).
         (q, theta), (dq, dtheta) = primals, tangents
         R, p, m, h, cp, u = _energy(q, theta)
         a = _mv(R, tree.axis)
@@ -171,6 +193,9 @@ def _make_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
         du = (-(lever * g).sum(-1) * dq).sum()
         if cp is not None:
             du = du - (g * cp).sum() * dtheta[0]
+        if link_names:
+            _, (dmb, dhb, _) = jax.jvp(body_inertials, (theta,), (dtheta,))
+            du = du - (g * (dmb[:, None] * p + _mv(R, dhb))).sum()
         return u, du
 
     _, rnea, kinetic_terms = make_rnea(fk, bodies, tree, g, anc, is_rev, _mv)
@@ -183,8 +208,8 @@ _FUNCTION_CACHE: "OrderedDict[str, tuple]" = OrderedDict()
 _FUNCTION_CACHE_SIZE = 32
 
 
-def _tree_key(tree: _Tree, gravity: np.ndarray, payload_at=None) -> str:
-    """Digest of everything the dynamics depend on (not names or limits; not the payload's mass)."""
+def _tree_key(tree: _Tree, gravity: np.ndarray, payload_at=None, link_names: tuple = ()) -> str:
+    """Digest of everything the dynamics depend on (not names or limits; not the parameters' values)."""
     hsh = hashlib.sha256()
     for arr in (tree.R_fixed, tree.p_fixed, tree.axis, tree.mass, tree.com, tree.inertia, gravity):
         hsh.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
@@ -192,27 +217,35 @@ def _tree_key(tree: _Tree, gravity: np.ndarray, payload_at=None) -> str:
     if payload_at is not None:
         hsh.update(repr(int(payload_at[0])).encode())
         hsh.update(np.ascontiguousarray(payload_at[1], dtype=np.float64).tobytes())
+    for name in link_names:  # which link parameters vary, and where those links sit
+        link = name.rpartition(".")[0]
+        body, R, p = (tree.link_frames or {})[link]
+        m, com, inertia = (tree.link_inertials or {})[link]
+        hsh.update(repr((name, int(body))).encode())
+        for arr in (R, p, [m], com, inertia):
+            hsh.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     return hsh.hexdigest()
 
 
 _NO_THETA = np.zeros(0)
 
 
-def _jitted_functions(tree: _Tree, gravity: np.ndarray, payload_at=None):
+def _jitted_functions(tree: _Tree, gravity: np.ndarray, payload_at=None, link_names: tuple = ()):
     """Jitted ``(M, U, rnea, kinetic_terms)``, shared between systems with identical dynamics.
 
     Without a payload they are functions of ``q`` (``rnea(q, qd, qdd)``,
-    ``kinetic_terms(q, qd)``); with one they take the parameter array
-    ``theta = [m_p]`` last. Building the same robot twice (with any payload
-    mass) then reuses XLA's compilation cache (the jitted function objects are
+    ``kinetic_terms(q, qd)``); with one (or with link parameters) they take the
+    parameter array ``theta = [m_p, link parameters...]`` last. Building the same robot twice (with any payload
+    mass or parameter values) then reuses XLA's compilation cache (the jitted function objects are
     the same), which makes repeated `from_urdf` calls cheap.
     """
-    key = _tree_key(tree, gravity, payload_at)
+    link_names = tuple(link_names)
+    key = _tree_key(tree, gravity, payload_at, link_names)
     if key in _FUNCTION_CACHE:
         _FUNCTION_CACHE.move_to_end(key)
         return _FUNCTION_CACHE[key]
-    M, U, _, rnea, kt = _make_functions(tree, gravity, payload_at)
-    if payload_at is None:
+    M, U, _, rnea, kt = _make_functions(tree, gravity, payload_at, link_names)
+    if payload_at is None and not link_names:
         fns = (
             jax.jit(lambda q: M(q, _NO_THETA)),
             jax.jit(lambda q: U(q, _NO_THETA)),
@@ -260,6 +293,7 @@ def from_urdf(
     payload=None,
     payload_link=None,
     payload_offset=(0.0, 0.0, 0.0),
+    link_parameters=None,
 ) -> MechanicalSystem:
     """Build a fixed-base `MechanicalSystem` from a URDF robot description.
 
@@ -304,6 +338,15 @@ def from_urdf(
         the last arm link, whose frame the hand is fixed to).
     payload_offset : array_like, shape (3,)
         The payload's point in ``payload_link``'s frame, m.
+    link_parameters : dict of str to float or None, optional
+        Inertial parameters of links that become parameters of the system (its
+        ``theta``, after ``payload``), by name ``LINK.KIND`` with ``KIND`` one of
+        ``mass``, ``com_x``, ``com_y``, ``com_z`` (the centre of mass in the link's
+        frame, m) and ``ixx``, ``iyy``, ``izz``, ``ixy``, ``ixz``, ``iyz`` (the inertia
+        about the centre of mass in the link's axes, kg m^2); the value replaces the
+        URDF's (None keeps it). Like the payload, such a parameter can be uncertain
+        (`robust_certify` with ``{"panda_link3.mass": (2.5, 3.5)}``) or swept, and
+        systems that differ only in these values share their compiled programs.
 
     Returns
     -------
@@ -332,7 +375,9 @@ def from_urdf(
         mass or inertia; a joint that moves no mass; no movable joint; an
         unknown name in ``locked_joints``; ``M(q)`` not positive definite; a
         negative or non-finite payload, an unknown ``payload_link`` or one
-        fixed to the base.
+        fixed to the base; a link parameter with an unknown link or kind, or
+        values that make a link unphysical (negative mass; an inertia that is
+        not positive semidefinite or breaks the triangle inequality).
 
     Examples
     --------
@@ -343,7 +388,7 @@ def from_urdf(
     """
     return _system_from_urdf(
         path_or_string, locked_joints, gravity, name, damping=damping,
-        payload=(payload, payload_link, payload_offset),
+        payload=(payload, payload_link, payload_offset), link_parameters=link_parameters,
     )  # fmt: skip
 
 
@@ -375,7 +420,15 @@ def _check_payload(mass) -> float:
 
 
 def _system_from_urdf(
-    path_or_string, locked_joints, gravity, name, extra_params=None, *, damping=False, payload=(None, None, (0, 0, 0))
+    path_or_string,
+    locked_joints,
+    gravity,
+    name,
+    extra_params=None,
+    *,
+    damping=False,
+    payload=(None, None, (0, 0, 0)),
+    link_parameters=None,
 ) -> MechanicalSystem:
     """`from_urdf`, with ``extra_params`` added to the system's ``params``; ``payload = (mass, link, offset)``."""
     if not isinstance(damping, (bool, np.bool_)):
@@ -388,7 +441,10 @@ def _system_from_urdf(
         payload_at, theta = (body, r), {"payload": _check_payload(payload_mass)}
     elif payload_link is not None:
         raise ModelError(f"payload_link={payload_link!r} was given without a payload mass; give payload=MASS (kg).")
-    M, U, _, kinetic_terms = _jitted_functions(tree, g, payload_at)
+    links = link_parameters_of(tree, link_parameters)
+    if links:
+        theta = {**(theta or {}), **links}
+    M, U, _, kinetic_terms = _jitted_functions(tree, g, payload_at, tuple(links))
     n = len(tree.joint_names)
     lower, upper = np.array(tree.lower, dtype=float), np.array(tree.upper, dtype=float)
     lo = np.where(np.isfinite(lower), lower, np.where(np.isfinite(upper), upper - 2 * np.pi, -np.pi))
@@ -427,6 +483,12 @@ def _system_from_urdf(
         assumptions.append("joints locked (treated as rigid): " + ", ".join(f"{k} = {v:g}" for k, v in locked.items()))
     if theta is not None:  # the assumptions are format templates of the parameters
         assumptions = [a.replace("{", "{{").replace("}", "}}") for a in assumptions]
+    if links:
+        assumptions.append(
+            "link inertial parameters that are model parameters (the URDF's values replaced): "
+            + ", ".join(f"{k} = {{{k}:g}}" for k in links)
+        )
+    if payload_at is not None:
         off = [float(v) for v in payload_offset]
         assumptions.append(
             "payload: a point mass of {payload:g} kg at " + f"{off} m in the frame of link {payload_link!r} "

@@ -290,6 +290,7 @@ class _Tree:
     body_links: list  # links lumped into each body
     friction: Optional[list] = None  # URDF <dynamics friction> per movable joint (Coulomb; informational)
     link_frames: Optional[dict] = None  # link name -> (body index or -1 for the base, R, p in the body frame)
+    link_inertials: Optional[dict] = None  # link name -> (mass, com in the link frame, inertia about it, link axes)
 
 
 def _lump(props, body, R, p, link: _Link):
@@ -337,6 +338,10 @@ def _build_tree(root_el, locked: Mapping[str, float]) -> _Tree:
         base_mass=float(props[-1][0]),
         body_links=info["body_links"],
         link_frames=info["link_frames"],
+        link_inertials={
+            name: (float(link.mass), np.array(link.com, float), np.array(link.inertia, float))
+            for name, link in links.items()
+        },
     )
 
 

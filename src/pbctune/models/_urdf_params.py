@@ -1,0 +1,189 @@
+"""Inertial parameters of URDF links as model parameters (issue 13): masses, centres of mass, inertias.
+
+A parameter is named ``LINK.KIND`` with ``KIND`` one of
+
+* ``mass`` (kg);
+* ``com_x``, ``com_y``, ``com_z``: the centre of mass in the link's frame (m);
+* ``ixx``, ``iyy``, ``izz``, ``ixy``, ``ixz``, ``iyz``: the rotational inertia about the centre of
+  mass, in the link's axes (kg m^2; the URDF's ``<inertia>`` when its ``<inertial>`` origin has
+  no rotation).
+
+Each named parameter becomes an entry of the system's ``theta`` (`MechanicalSystem`), whose
+nominal value is the URDF's. The dynamics are then functions of ``theta``: the body that carries
+the link (the link lumped into its movable joint's body, `_urdf_parse`) has the mass, first moment
+and inertia about its origin
+
+    m_k = m_k^0 + sum_l m_l,   h_k = h_k^0 + sum_l m_l c_l,
+    I_k = I_k^0 + sum_l (R_l I_l R_l^T + m_l (|c_l|^2 E - c_l c_l^T)),   c_l = p_l + R_l com_l,
+
+with ``(R_l, p_l)`` the link's frame in the body's frame and ``^0`` the body without those links.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import ModelError
+
+__all__ = ["LINK_KINDS", "body_inertials_fn", "check_link_values", "link_parameters"]
+
+#: The inertial parameters of a link, in the order of a parameter name's ``KIND``.
+LINK_KINDS = ("mass", "com_x", "com_y", "com_z", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+_INERTIA_INDEX = {"ixx": (0, 0), "iyy": (1, 1), "izz": (2, 2), "ixy": (0, 1), "ixz": (0, 2), "iyz": (1, 2)}
+
+
+def _split(name: str, tree) -> tuple[str, str]:
+    link, dot, kind = str(name).rpartition(".")
+    links = tree.link_inertials or {}
+    if not dot or kind not in LINK_KINDS:
+        raise ModelError(
+            f"link parameter {name!r}: expected LINK.KIND with KIND one of {', '.join(LINK_KINDS)} "
+            f"(e.g. {tree.body_links[-1][0]}.mass)."
+        )
+    if link not in links:
+        raise ModelError(f"link parameter {name!r}: {link!r} is not a link of this URDF; links are {sorted(links)}.")
+    frames = tree.link_frames or {}
+    if frames[link][0] < 0:
+        raise ModelError(
+            f"link parameter {name!r}: link {link!r} is fixed to the base, so its inertia never enters the "
+            f"dynamics. Name a link carried by a joint, e.g. {tree.body_links[-1][0]!r}."
+        )
+    return link, kind
+
+
+def nominal_value(tree, link: str, kind: str) -> float:
+    """The URDF's value of one inertial parameter of ``link``."""
+    m, com, inertia = (tree.link_inertials or {})[link]
+    if kind == "mass":
+        return float(m)
+    if kind.startswith("com_"):
+        return float(com["xyz".index(kind[-1])])
+    i, j = _INERTIA_INDEX[kind]
+    return float(inertia[i, j])
+
+
+def link_parameters(tree, parameters: Optional[Mapping[str, Any]]) -> dict:
+    """``{name: value}`` of the link parameters asked for (value None: the URDF's), checked, in order."""
+    if parameters is None:
+        return {}
+    if isinstance(parameters, (str, bytes)) or not isinstance(parameters, Mapping):
+        raise ModelError(
+            "link_parameters must map names LINK.KIND to values (None: the URDF's value), e.g. "
+            f"{{'{tree.body_links[-1][0]}.mass': None}}; got {parameters!r}."
+        )
+    out = {}
+    for name, value in parameters.items():
+        link, kind = _split(name, tree)
+        if value is None:
+            v = nominal_value(tree, link, kind)
+        else:
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                v = float("nan")
+            if not np.isfinite(v):
+                raise ModelError(f"link parameter {name!r}: value {value!r} is not a finite number.")
+        out[f"{link}.{kind}"] = v
+    check_link_values(tree, out)
+    return out
+
+
+def _link_inertial(tree, link: str, values: Mapping[str, float]):
+    """``(m, com, I)`` of ``link`` with the given parameter values replacing the URDF's (numpy)."""
+    m, com, inertia = (tree.link_inertials or {})[link]
+    com, inertia = np.array(com, float), np.array(inertia, float)
+    for kind in LINK_KINDS:
+        key = f"{link}.{kind}"
+        if key not in values:
+            continue
+        v = float(values[key])
+        if kind == "mass":
+            m = v
+        elif kind.startswith("com_"):
+            com["xyz".index(kind[-1])] = v
+        else:
+            i, j = _INERTIA_INDEX[kind]
+            inertia[i, j] = inertia[j, i] = v
+    return float(m), com, inertia
+
+
+def check_link_values(tree, values: Mapping[str, float]) -> None:
+    """Refuse values that make a link physically impossible: a negative mass, an inertia that is not
+    positive semidefinite or breaks the triangle inequality of its principal moments."""
+    for link in sorted({k.rpartition(".")[0] for k in values}):
+        m, _, inertia = _link_inertial(tree, link, values)
+        given = {k: v for k, v in values.items() if k.rpartition(".")[0] == link}
+        if m < 0:
+            raise ModelError(f"link {link!r}: mass {m:g} kg ({given}) must be >= 0.")
+        lam = np.linalg.eigvalsh(inertia)
+        tol = 1e-12 * max(1.0, float(np.abs(lam).max()))
+        if lam[0] < -tol or lam[0] + lam[1] < lam[2] - tol:
+            raise ModelError(
+                f"link {link!r}: the inertia about the centre of mass with {given} has principal moments "
+                f"{np.round(lam, 12).tolist()} kg m^2; a rigid body needs them >= 0 with each at most the sum of "
+                "the other two (the triangle inequality). Give values (or ranges) that keep the inertia physical."
+            )
+
+
+def _contribution(m, com, inertia, R, p):
+    """A link's mass, first moment and inertia about its body's origin (body axes)."""
+    c = p + R @ com
+    return m, m * c, R @ inertia @ R.T + m * ((c @ c) * np.eye(3) - np.outer(c, c))
+
+
+def body_inertials_fn(tree, names: tuple, offset: int):
+    """``theta -> (m (n,), h (n, 3), I_O (n, 3, 3))`` per body, in its own frame about its origin.
+
+    ``names`` are the link parameters (``LINK.KIND``) at ``theta[offset:]``; without names the
+    function returns the URDF's constants.
+    """
+    n = len(tree.joint_names)
+    mass, com, inertia = tree.mass, tree.com, tree.inertia
+    m0 = np.array(mass, float)
+    h0 = m0[:, None] * com
+    I0 = inertia + m0[:, None, None] * (
+        np.einsum("ka,ka->k", com, com)[:, None, None] * np.eye(3) - com[:, :, None] * com[:, None, :]
+    )
+    links = sorted({nm.rpartition(".")[0] for nm in names}, key=lambda lk: list(tree.link_frames).index(lk))
+    for link in links:  # the bodies without the links whose parameters vary
+        body, R, p = tree.link_frames[link]
+        dm, dh, dI = _contribution(*_link_inertial(tree, link, {}), R, p)
+        m0[body] -= dm
+        h0[body] -= dh
+        I0[body] -= dI
+    index = {nm: offset + i for i, nm in enumerate(names)}
+    placed = []
+    for link in links:
+        body, R, p = tree.link_frames[link]
+        nominal = _link_inertial(tree, link, {})
+        placed.append((link, body, np.asarray(R, float), np.asarray(p, float), nominal))
+    eye = np.eye(3)
+
+    def value(theta, link, kind, default):
+        i = index.get(f"{link}.{kind}")
+        return default if i is None else theta[i]
+
+    def body_inertials(theta):
+        m, h, Io = jnp.asarray(m0), jnp.asarray(h0), jnp.asarray(I0)
+        for link, body, R, p, (mn, cn, In) in placed:
+            ml = value(theta, link, "mass", mn)
+            cl = jnp.stack([value(theta, link, f"com_{a}", cn[k]) for k, a in enumerate("xyz")])
+            rows = []
+            for i in range(3):
+                row = []
+                for j in range(3):
+                    kind = next((kd for kd, ij in _INERTIA_INDEX.items() if ij in ((i, j), (j, i))), None)
+                    row.append(value(theta, link, kind, In[i, j]) if kind is not None else In[i, j])
+                rows.append(jnp.stack([jnp.asarray(v, jnp.float64) for v in row]))
+            Il = jnp.stack(rows)
+            c = p + R @ cl
+            sel = np.eye(n)[body]
+            m = m + ml * sel
+            h = h + sel[:, None] * (ml * c)
+            Io = Io + sel[:, None, None] * (R @ Il @ R.T + ml * ((c @ c) * eye - jnp.outer(c, c)))
+        return m, h, Io
+
+    return body_inertials
