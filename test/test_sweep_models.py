@@ -44,6 +44,25 @@ def test_cli_sweep_of_a_urdf_payload_equals_local_rate(arm_file, tmp_path, capsy
     assert np.ptp(rates) > 1e-3  # the payload changes the loop (it is not silently dropped)
 
 
+def test_cli_sweep_of_a_urdf_link_mass_equals_local_rate(arm_file, tmp_path, capsys):
+    """--vary link2.mass=...: each true rate is local_rate of the arm with that mass; a fixed --param is kept."""
+    out = str(tmp_path / "s")
+    argv = ["sweep", "--urdf", arm_file, "--param", "link1.com_x=0.3", "--q-star", "0.3,0.4", "--kp", "30,30",
+            "--ki", "60,60", "--vary", "link2.mass=0.5,1.5", "--no-certify", "--no-figures", "--out", out, "--json"]  # fmt: skip
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["dims"] == {"link2.mass": 2} and summary["status"] == {"ok": 2}
+    ds = xr.open_dataset(f"{out}/sweep.nc")
+    for v, rate in zip(ds["link2.mass"].values, ds["true_local_rate"].values):
+        system = pb.models.from_urdf(arm_file, link_parameters={"link2.mass": float(v), "link1.com_x": 0.3})
+        cl = pb.pid_pbc(system, np.diag([30.0, 30.0]), np.diag([60.0, 60.0]), q_star=Q_STAR, gravity_compensation=True)
+        assert rate == pytest.approx(pb.local_rate(cl), rel=1e-12)
+    assert np.ptp(ds["true_local_rate"].values) > 1e-5  # the mass is not silently dropped (rates agree to 1e-12)
+    bad = ["sweep", "--urdf", arm_file, "--q-star", "0.3,0.4", "--kp", "30,30", "--ki", "60,60"]
+    assert main(bad + ["--vary", "link2.weight=1,2", "--no-certify", "--out", out + "2", "--json"]) == 2
+    assert "unknown quantity" in capsys.readouterr().err
+
+
 FACTORY = textwrap.dedent(
     """
     import jax.numpy as jnp
@@ -87,16 +106,17 @@ def test_cli_sweep_of_a_file_factory_varies_its_keyword(tmp_path, capsys, monkey
 def test_recipes_of_urdf_arms_carry_their_options(arm_file, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     rec = recipe("urdf:" + arm_file, {"payload": 1.0, "payload_link": "payload", "gravity": (0, 0, -9.0)})
-    assert rec.varying == ("payload",) and rec.params == (("payload", 1.0),)
+    assert rec.varying[0] == "payload" and rec.params == (("payload", 1.0),)
+    assert {"link2.mass", "link2.com_x", "link1.iyz"} <= set(rec.varying)  # the links' inertial parameters
     assert json.loads(rec.options) == {"gravity": [0.0, 0.0, -9.0], "payload_link": "payload"}
     assert rec.describe()["model_options"]["payload_link"] == "payload"
     system = build_system(rec, {"payload": 2.0})
     assert system.params["payload"] == 2.0 and system.params["gravity"] == [0.0, 0.0, -9.0]
     assert build_system(rec, {"payload": 0.5}).M_fn is system.M_fn  # one compiled program for every payload
-    assert recipe("robot:UR10").name == "robot:ur10" and recipe("ur5").varying == ("payload",)
+    assert recipe("robot:UR10").name == "robot:ur10" and recipe("ur5").varying[0] == "payload"
     with pytest.raises(InputError, match="does not exist"):
         recipe("urdf:" + str(tmp_path / "missing.urdf"))
-    with pytest.raises(InputError, match="payload, locked_joints"):
+    with pytest.raises(InputError, match=r"payload, locked_joints, .*LINK.KIND .* shoulder_link"):
         recipe("ur5", {"I3": 1.0})
 
 

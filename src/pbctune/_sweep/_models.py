@@ -22,7 +22,8 @@ __all__ = ["ModelRecipe", "recipe", "build_system"]
 #: Built-in builders by name (PID-PBC models of `pbctune.models`).
 _BUILDERS = ("pera", "pendulum", "pelican")
 _ROBOTS = ("panda", "ur5")
-#: The builder keywords of URDF arms a sweep may vary (`pbctune.models.from_urdf`).
+#: The builder keywords of URDF arms a sweep may vary (`pbctune.models.from_urdf`), besides the links'
+#: inertial parameters ``LINK.KIND``.
 _URDF_VARYING = ("payload",)
 #: Fixed keywords of URDF arms that are not numbers (held in `ModelRecipe.options`).
 _URDF_OPTIONS = ("locked_joints", "gravity", "damping", "payload_link", "payload_offset")
@@ -63,18 +64,37 @@ class ModelRecipe:
         return out
 
 
+def _link_keywords(kw: dict) -> dict:
+    """The flat keywords of a URDF recipe with the link parameters (``LINK.KIND``) as ``link_parameters``."""
+    links = {k: v for k, v in kw.items() if "." in k}
+    out = {k: v for k, v in kw.items() if "." not in k}
+    if links:
+        out["link_parameters"] = links
+    return out
+
+
 def _robot_builder(name: str, **kw):
     """`pbctune.models.robot` (module level, so a worker can rebuild it)."""
     from .. import models
 
-    return models.robot(name, **kw)
+    return models.robot(name, **_link_keywords(kw))
 
 
 def _urdf_builder(path: str, **kw):
     """`pbctune.models.from_urdf` of a file (module level, so a worker can rebuild it)."""
     from .. import models
 
-    return models.from_urdf(path, **kw)
+    return models.from_urdf(path, **_link_keywords(kw))
+
+
+def _urdf_varying(path: str) -> tuple:
+    """``payload`` and the inertial parameters ``LINK.KIND`` of every link of the URDF at ``path``."""
+    from ..models._urdf_params import LINK_KINDS
+    from ..models._urdf_parse import _read_xml
+
+    root, _ = _read_xml(path)
+    links = [el.get("name") for el in root.findall("link") if el.get("name")]
+    return _URDF_VARYING + tuple(f"{link}.{kind}" for link in links for kind in LINK_KINDS)
 
 
 @functools.lru_cache(maxsize=16)
@@ -102,12 +122,17 @@ def _resolve(name: str):
             kws = tuple(k for k, v in PELICAN_DEFAULTS.items() if isinstance(v, (int, float)))
         return fn, kws
     if name in _ROBOTS or name.startswith("robot:"):
-        return functools.partial(_robot_builder, name.removeprefix("robot:")), _URDF_VARYING
+        robot = name.removeprefix("robot:")
+        try:
+            varying = _urdf_varying(models.robot_urdf_path(robot))
+        except (ModelError, ImportError):  # the builder reports the missing robot (or package) when it is used
+            varying = _URDF_VARYING
+        return functools.partial(_robot_builder, robot), varying
     if name.startswith("urdf:"):
         path = name[len("urdf:") :]
         if not os.path.isfile(path):
             raise InputError(f"model {name!r}: the URDF file {path!r} does not exist on this machine.")
-        return functools.partial(_urdf_builder, path), _URDF_VARYING
+        return functools.partial(_urdf_builder, path), _urdf_varying(path)
     if ":" in name:
         fn = _factory(name)
         return fn, builder_keywords(fn)
@@ -157,9 +182,11 @@ def recipe(model: Union[str, Callable], params=None) -> ModelRecipe:
             options[k] = _plain_option(k, v)
             continue
         if k not in varying:
+            from ._spec import describe_parameters
+
             accepted = list(varying) + (list(_URDF_OPTIONS) if urdf else [])
             raise InputError(
-                f"model parameter {k!r}: the {name} builder takes {', '.join(accepted) or 'no parameters'}."
+                f"model parameter {k!r}: the {name} builder takes {describe_parameters(accepted) or 'no parameters'}."
             )
         try:
             fixed[k] = float(v)

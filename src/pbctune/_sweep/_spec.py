@@ -77,9 +77,22 @@ def _names(gain_names: Sequence[str], n: int, m: int, params: Sequence[str]) -> 
     return out
 
 
+def describe_parameters(params) -> str:
+    """The parameter names, with a URDF's link parameters ``LINK.KIND`` summarized by link."""
+    plain = [p for p in params if "." not in p]
+    links = list(dict.fromkeys(p.rpartition(".")[0] for p in params if "." in p))
+    out = plain[:]
+    if links:
+        out.append(
+            "LINK.KIND (KIND: mass, com_x, com_y, com_z, ixx, iyy, izz, ixy, ixz, iyz) for LINK one of "
+            + ", ".join(links)
+        )
+    return ", ".join(out)
+
+
 def _valid_list(gain_names, n, params) -> str:
     g = ", ".join(gain_names[: min(len(gain_names), 6)]) + (", ..." if len(gain_names) > 6 else "")
-    p = ", ".join(params) if params else "none for this model"
+    p = describe_parameters(params) if params else "none for this model"
     q = "q (or q1)" if n == 1 else f"q1..q{n}"
     return f"gain entries ({g}), equilibrium coordinates {q}, model parameters ({p})"
 

@@ -77,6 +77,11 @@ def _recipe_from_args(args, spec) -> tuple:
             params.update(_payload_parameter(args, spec))
         if getattr(args, "payload_link", None) is not None:
             params["payload_link"] = args.payload_link
+        from ._ranges import parameter_ranges
+
+        # fixed link parameters (--param LINK.KIND=V; closed_loop_from_args refused ranges)
+        given = parameter_ranges(args, spec.name, spec.source, urdf=True)
+        params.update({k: float(v) for k, v in given.items() if not isinstance(v, tuple)})
     return name, params
 
 
