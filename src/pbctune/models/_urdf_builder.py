@@ -57,6 +57,12 @@ def urdf_builder(path_or_string, link_parameters: Sequence[str] = (), *, payload
     **kw
         Other `from_urdf` arguments (``locked_joints``, ``gravity``, ...).
 
+    Returns
+    -------
+    UrdfBuilder
+        ``builder(**values)`` builds the arm; ``builder.keywords`` lists its parameters. Names are
+        checked when it builds (`from_urdf` raises `ModelError` for an unknown link or kind).
+
     Examples
     --------
     >>> b = urdf_builder("arm.urdf", ["link2.mass"])  # doctest: +SKIP
