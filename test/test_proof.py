@@ -85,6 +85,9 @@ def test_pendulum_claim_proven_and_dense_grid_agrees(pend):
         )
     )
     _mpmath_recheck(pr, lo[pick], hi[pick], kinds[pick], alpha, level)
+    # the budget is a hard deadline: past it no leaf is re-proven (so the proof is inconclusive), before it they are
+    assert not pr.confirm(lo, hi, kinds, alpha, level, 0.0, deadline=0.0)["ok"].any()
+    assert pr.confirm(lo[pick], hi[pick], kinds[pick], alpha, level, 0.0)["ok"].all()
 
 
 def _check_witness(cl, fam, pf, alpha, level, part):

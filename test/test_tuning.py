@@ -249,6 +249,28 @@ def test_synthesized_gains_are_certified_independently(synthesized, arm):
     axes = res.plot()
     assert len(axes) == 2
     assert "reached" in res.summary()
+    # not proven unless asked (PERA's proof does not fit a default budget): said, not left out
+    assert d["certificate"]["proven_rate"] is None and d["certificate"]["proof"] is None
+    assert "proven rate: not computed" in res.summary()
+
+
+@pytest.mark.slow
+def test_synthesis_with_prove_reports_the_proven_rate_of_the_returned_gains():
+    """Issue 10: pbctune tune reports the proven rate of its gains (pendulum: the proof fits the budget)."""
+    cl = pid_pbc(pbctune.models.pendulum(), [1.0], [10.0], q_star=[0.5])
+    res = synthesize(cl, 1.5, simulate=False, prove=True, prove_budget_s=300.0)
+    c = res.certificate
+    assert res.feasible and c.proof is not None and c.proof["status"] == "proven", c.proof
+    assert 0 < c.proven_rate <= res.certified_rate <= res.true_local_rate
+    assert res.to_dict()["certificate"]["proven_rate"] == c.proven_rate
+    assert "proof (rigorous, arb): proven" in res.summary()
+
+
+def test_synthesis_prove_arguments_are_checked(s1):
+    with pytest.raises(PbcError, match="prove must be"):
+        synthesize(s1, 15.0, prove="yes")
+    with pytest.raises(PbcError, match="prove_budget_s"):
+        synthesize(s1, 15.0, prove=True, prove_budget_s=0)
 
 
 def test_local_target_is_cheaper_and_reaches_the_true_rate(s1, synthesized):

@@ -138,7 +138,7 @@ def certify(
     check_certify_arguments(n_samples, n_boundary, n_verify, n_traj, seed, optimize, empirical, bisection_tol)
     check_region_limits(cl, region)
     check_sample_plan(cl.n, n_samples, n_boundary, n_verify, optimize)
-    _check_prove(prove, prove_budget_s)
+    check_prove_arguments(prove, prove_budget_s)
     cf = canonical_form(cl)
     n = cf.n
     truth = _true_rate_or_raise(cl)
@@ -234,7 +234,7 @@ def certify(
         Phi_norm=bounds["Phi_norm"],
     )
     if prove is True or (prove == "auto" and n <= AUTO_PROVE_MAX_DOF):
-        _prove(cert, prove_budget_s, seed, say)
+        prove_certificate(cert, prove_budget_s, seed, say)
         lap("prove")
     if empirical:
         _empirical(cert, n_traj, seed, say)
@@ -327,7 +327,7 @@ def _cap_levels_at_boundary(cf, fams, region, Jc, seed, sharp, corrected, optimi
         )
 
 
-def _check_prove(prove, budget) -> None:
+def check_prove_arguments(prove, budget) -> None:
     if prove not in (False, True, "auto"):
         raise InputError(f"prove must be False, True or 'auto'; got {prove!r}.")
     if isinstance(budget, bool) or not isinstance(budget, (int, float, np.floating)) or not float(budget) > 0:
@@ -353,7 +353,7 @@ def _region_hessian(fam, fam_opt, Jc, region):
     return hess
 
 
-def _prove(cert, budget_s, seed, say) -> None:
+def prove_certificate(cert, budget_s, seed, say) -> None:
     """`prove_rate` of the best certificate (the sharp one too if time is left); fills ``proven_rate``, ``proof``."""
     from .._errors import PbcError
     from ._proof import prove_rate

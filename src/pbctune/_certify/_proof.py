@@ -30,7 +30,10 @@ from .._rigorous._bnb import BoxProver, _Tree
 from .._rigorous._interval import IntervalBackend
 from ._proof_result import ASSUMPTIONS, Proof
 
-__all__ = ["Proof", "prove_claim", "prove_rate", "ASSUMPTIONS"]
+__all__ = ["Proof", "prove_claim", "prove_rate", "ASSUMPTIONS", "SCREEN_SHARE"]
+
+#: Share of `prove_rate`'s budget for the bisection's interval screens; the rest is for the arb re-proof.
+SCREEN_SHARE = 0.7
 
 
 # ----------------------------------------------------------------------------- S and Sdot of the closed loop
@@ -261,7 +264,7 @@ def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=Fals
 
     Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None.
     """
-    res = pr.confirm(tree.lo, tree.hi, kinds, alpha, level, k1_floor)
+    res = pr.confirm(tree.lo, tree.hi, kinds, alpha, level, k1_floor, deadline=deadline)
     k1, k2 = res["k1"], res["k2"]
     bad = np.nonzero(~res["ok"])[0]
     if len(bad) == 0:
@@ -475,9 +478,10 @@ def prove_rate(
     Give a `Certificate` (and ``which`` of its rates) or the parts
     (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
     Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
-    from ``0.9 hi``; each step gets at most 30 % of the remaining budget (a step
-    that runs out counts as failed); a confirmed witness lowers ``hi`` to its own
-    ``-Sdot/(2S)``. Only the final rate
+    from ``0.9 hi``, during the first `SCREEN_SHARE` of the budget; each step gets at most 30 % of
+    what is left of it (a step that runs out counts as failed); a confirmed witness lowers ``hi``
+    to its own ``-Sdot/(2S)``. The budget is a hard deadline: the final re-proof in arb stops at it
+    (checked between chunks of leaves), and a proof it cuts short is "inconclusive". Only the final rate
     is re-proven in arb (lower ones are tried if that fails). With ``adjust_level``,
     a level whose set leaves the region (a face witness with ``S(w) <= c``) is
     lowered below ``S(w)`` until (a) is proven; ``info`` records the claimed level
@@ -529,9 +533,11 @@ def prove_rate(
     hi = min(hi, alpha_max) if alpha_max is not None else hi
     tried, screened, lo = [], [], 0.0
     a = 0.9 * hi
-    while time.perf_counter() < deadline and hi > 0 and a > 0:
-        remaining = deadline - time.perf_counter()
-        st, kinds, w = sess.screen(a, time.perf_counter() + max(0.3 * remaining, 1.0))  # a hard step ends early
+    screen_end = t0 + SCREEN_SHARE * budget_s  # the rest of the budget is the final arb confirmation's
+    while time.perf_counter() < screen_end and hi > 0 and a > 0:
+        remaining = screen_end - time.perf_counter()
+        step_end = min(time.perf_counter() + max(0.3 * remaining, 1.0), screen_end)
+        st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
         tried.append((float(a), st))
         if st == "proven":
             screened.append(a)
@@ -545,7 +551,7 @@ def prove_rate(
         a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
     proof = None
     for a in sorted(screened, reverse=True):
-        proof = _prove_at(sess, a, t0, deadline + 0.5 * budget_s)  # the final confirmation may overrun by half
+        proof = _prove_at(sess, a, t0, deadline)  # a hard deadline: leaves left unconfirmed make it inconclusive
         if proof.status == "proven":
             break
     if proof is None or proof.status != "proven":

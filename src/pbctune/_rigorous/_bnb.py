@@ -173,11 +173,13 @@ class BoxProver:
         return dist <= self.near_factor * w
 
     # ------------------------------------------------------------ arb confirmation
-    def confirm(self, lo, hi, kind, alpha, level, k1_floor, *, prec=64, chunk=256) -> dict:
+    def confirm(self, lo, hi, kind, alpha, level, k1_floor, *, prec=64, chunk=256, deadline=np.inf) -> dict:
         """Re-prove every leaf in arb: ``kind`` per leaf in {"drop", "far", "near"}.
 
         Returns ``{"ok": bool array, "k1": float, "k2": float}`` with ``k1``,
-        ``k2`` rigorous bounds of ``S / |z|^2`` over the non-dropped leaves.
+        ``k2`` rigorous bounds of ``S / |z|^2`` over the non-dropped leaves. Past
+        ``deadline`` (`time.perf_counter`), checked before each chunk of leaves, the
+        leaves not yet re-proven stay ``ok = False`` (the proof is then inconclusive).
         """
         from flint import arb
 
@@ -187,6 +189,8 @@ class BoxProver:
         with arb_precision(prec):
             A2, C = arb(2) * arb(float(alpha)), arb(float(level))
             for s in range(0, K, chunk):
+                if time.perf_counter() > deadline:
+                    break
                 sl = slice(s, min(K, s + chunk))
                 res = self._confirm_chunk(lo[sl], hi[sl], kind[sl], A2, C, k1_floor)
                 ok[sl] = res[0]

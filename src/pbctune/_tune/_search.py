@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._certify._certify import AUTO_PROVE_MAX_DOF, check_prove_arguments, prove_certificate
 from .._errors import CertificateError, PbcError
 from .._util._json import jsonable
 from .._util._options import check_choice
@@ -117,6 +118,8 @@ def synthesize(
     simulate=True,
     max_iter=6,
     seed=0,
+    prove=False,
+    prove_budget_s=60.0,
     progress: ProgressArg = False,
 ) -> Synthesis:
     r"""Gains that reach a prescribed exponential rate at the least cost (Section 4, done with valid rates).
@@ -162,6 +165,11 @@ def synthesize(
         Retargeting iterations (each one certificate).
     seed : int
         Seed of the certificates' samples.
+    prove : bool or "auto"
+        Prove the final certificate's rate with rigorous arithmetic (`certify`'s ``prove``; "auto": loops
+        of one degree of freedom); its ``proven_rate`` and ``proof`` are then in the result. Default off.
+    prove_budget_s : float
+        Wall-clock budget of that proof (a hard deadline).
     progress : bool or callable
 
     Returns
@@ -183,6 +191,7 @@ def synthesize(
     """
     progress = Progress(progress, "tune")  # one clock for every message of this call
     t0 = time.perf_counter()
+    check_prove_arguments(prove, prove_budget_s)
     space = gain_space(model)
     req = _request(space, rate, certified, structure, free, cost, bounds, x0, torque_limit, separation, simulate)
     prob = _Problem(space, req, structure, cost, certify_kw, seed, progress)
@@ -201,6 +210,10 @@ def synthesize(
             f"{(c if certified else r_true):.6g} 1/s reaches the target {req.alpha:.6g} 1/s"
         )
     cl = space.closed_loop(result_th)
+    if cert is not None and (prove is True or (prove == "auto" and cert.canonical.n <= AUTO_PROVE_MAX_DOF)):
+        ts = time.perf_counter()
+        prove_certificate(cert, prove_budget_s, seed, progress)
+        timings["prove"] = time.perf_counter() - ts
     if simulate:
         ts = time.perf_counter()
         sim, check = _simulation_check(space, result_th, cl, req.X0, cert, req.alpha, req.torque_limit)

@@ -138,6 +138,8 @@ class Synthesis:
                 "region": c.region.describe(c.canonical.n),
                 "samples_checked": int(c.samples_checked),
                 "seed": int(c.samples.seed),
+                "proven_rate": c.proven_rate if np.isfinite(c.proven_rate) else None,
+                "proof": c.proof,
             }
         if self.space.kind == "pid":
             assert self.space.q_star is not None  # a PID-PBC gain space always has q*
@@ -186,6 +188,15 @@ class Synthesis:
                 f"certificate: {c.best.name}, alpha = {c.rate:.6g} 1/s on {c.samples_checked} samples, "
                 f"envelope constant {c.envelope_constant:.4g}, region {c.region.describe(c.canonical.n)}"
             )
+            if c.proof is not None:
+                pf = c.proof
+                lines.append(
+                    f"proof (rigorous, arb): {pf.get('status')}; proven rate {c.proven_rate:.6g} 1/s"
+                    + (f" in {pf['seconds']:.1f} s" if "seconds" in pf else "")
+                    + (f" ({pf['reason']})" if "reason" in pf else "")
+                )
+            else:
+                lines.append("proven rate: not computed (synthesize(..., prove=True); pbctune tune --prove)")
         ch = self.check
         if ch:
             if "peak_torque" in ch:

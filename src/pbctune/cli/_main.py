@@ -17,7 +17,7 @@ import numpy as np
 
 from .._errors import OptionError, PbcError
 from ._model_source import joint_names, joint_table, robot_rows
-from ._options import add_force_argument, add_model_arguments, count, positive_float, seed_type
+from ._options import add_force_argument, add_model_arguments, add_prove_arguments, count, positive_float, seed_type
 from ._registry import MODELS, closed_loop_from_args, parameter_ranges_from_args
 
 __all__ = ["main", "build_parser"]
@@ -260,19 +260,7 @@ def build_parser():
     c.add_argument("--no-optimize", action="store_true", help="skip the optimized certificate")
     c.add_argument("--no-simulate", action="store_true", help="skip the empirical rate (simulation)")
     c.add_argument("--seed", type=seed_type(), default=0, help="sampling seed, >= 0 (default 0)")
-    c.add_argument(
-        "--prove",
-        action="store_true",
-        help="prove the rate on the whole certified set with rigorous (arb) arithmetic; adds proven_rate and "
-        "proof (off by default: minutes for 2-4 states on 2 cores)",
-    )
-    c.add_argument(
-        "--prove-budget",
-        dest="prove_budget",
-        type=positive_float("--prove-budget", "s"),
-        default=60.0,
-        help="wall-clock budget of the proof in seconds (default 60); past it the proof is 'inconclusive'",
-    )
+    add_prove_arguments(c)
     c.add_argument("--json", action="store_true", help="print one JSON object")
     c.add_argument("--quiet", action="store_true", help="no progress messages")
     c.add_argument("--out", help="also write certificate.json and certificate.png to this folder")

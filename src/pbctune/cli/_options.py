@@ -125,6 +125,24 @@ def seed_type(what: str = "--seed"):
     return _arg_type(parse_seed, what)
 
 
+def add_prove_arguments(p, what: str = "the rate on the whole certified set") -> None:
+    """``--prove`` and ``--prove-budget S`` (certify, tune, sweep): the proof with rigorous arithmetic."""
+    p.add_argument(
+        "--prove",
+        action="store_true",
+        help=f"prove {what} with rigorous (arb) arithmetic; adds proven_rate and proof (off by default: "
+        "minutes for 2-4 states on 2 cores)",
+    )
+    p.add_argument(
+        "--prove-budget",
+        dest="prove_budget",
+        type=positive_float("--prove-budget", "s"),
+        default=60.0,
+        help="wall-clock budget of each proof in seconds (default 60), a hard deadline: past it the proof is "
+        "'inconclusive'",
+    )
+
+
 def add_force_argument(p, replaced: str) -> None:
     """``--force``: replace the files of an earlier run in the output folder (``replaced`` names them)."""
     p.add_argument(

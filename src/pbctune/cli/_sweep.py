@@ -14,7 +14,7 @@ import os
 import numpy as np
 
 from .._errors import InputError
-from ._options import add_model_arguments
+from ._options import add_model_arguments, add_prove_arguments
 from ._registry import closed_loop_from_args, model_spec
 
 __all__ = ["register", "cmd_sweep"]
@@ -202,10 +202,7 @@ def register(subparsers):
     p.add_argument("--sample", type=int, help="N configurations of a scrambled Sobol sample instead of the grid")
     p.add_argument("--seed", type=int, default=0, help="seed of the sample and of the certificates (default 0)")
     p.add_argument("--no-certify", action="store_true", help="true local rates only (no certificates)")
-    p.add_argument("--prove", action="store_true", help="also the proven rate (certify(..., prove=True))")
-    p.add_argument(
-        "--prove-budget", dest="prove_budget", type=float, default=60.0, help="seconds per proof (default 60)"
-    )
+    add_prove_arguments(p, "each configuration's rate on its certified set")
     p.add_argument("--samples", type=int, default=4096, help="design samples per certificate (default 4096)")
     p.add_argument(
         "--boundary-samples", dest="boundary_samples", type=int, default=2048, help="face samples (default 2048)"

@@ -18,7 +18,14 @@ from .._errors import OptionError, PbcError
 from .._util._io import atomic_write_text, check_output_dir
 from .._util._parse import parse_positive, parse_vector
 from ._model_source import joint_table
-from ._options import EXIT_NOT_REACHED, add_force_argument, add_model_arguments, save_plot, seed_type
+from ._options import (
+    EXIT_NOT_REACHED,
+    add_force_argument,
+    add_model_arguments,
+    add_prove_arguments,
+    save_plot,
+    seed_type,
+)
 from ._registry import closed_loop_from_args, parameter_ranges_from_args
 
 __all__ = ["register", "cmd_tune", "cmd_ratemap"]
@@ -85,6 +92,8 @@ def cmd_tune(args):
         separation=args.separation,
         simulate=not args.no_simulate,
         seed=args.seed,
+        prove=args.prove,
+        prove_budget_s=args.prove_budget,
         progress=say or False,
     )
     if args.json:
@@ -280,6 +289,7 @@ def register(subparsers):
     )
     t.add_argument("--no-simulate", action="store_true", help="skip the simulation check")
     t.add_argument("--seed", type=seed_type(), default=0, help="seed of the certificate's samples (default 0)")
+    add_prove_arguments(t, "the returned gains' certified rate")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.add_argument("--quiet", action="store_true", help="no progress messages")
     t.add_argument("--out", help="also write synthesis.json and synthesis.png to this folder")
