@@ -13,8 +13,8 @@ import pytest
 from pbctune import cli, pid_pbc, robust_certify
 from pbctune._errors import InputError, ModelError
 from pbctune.models import from_urdf, urdf_builder
-from test_payload import _close, _terms
-from test_urdf import ARM, _arm_closed_form, _arm_urdf, _random_tree_urdf
+from test_payload import _close, _terms, assert_arm_closed_form
+from test_urdf import ARM, _arm_urdf, _random_tree_urdf
 
 #: l3 is a fixed link (lumped into l1's body), l4 and l5 have their own joints
 NOMINAL = {
@@ -106,13 +106,7 @@ def test_planar_arm_link_parameters_match_the_closed_form(monkeypatch):
     system = from_urdf(_arm_urdf(), link_parameters={"link1.mass": 1.7, "link1.com_x": 0.41, "link1.iyy": 0.0215})
     for key, value in (("m1", 1.7), ("lc1", 0.41), ("I1", 0.0215)):
         monkeypatch.setitem(ARM, key, value)
-    Q = np.random.default_rng(2).uniform(-np.pi, np.pi, size=(20, 2))
-    M, U, g = _terms(system, Q, np.zeros_like(Q))[:3]
-    for q, Mq, Uq, gq in zip(Q, M, U, g):
-        M_ref, U_ref, g_ref = _arm_closed_form(q)
-        _close(Mq, M_ref)
-        _close(np.array(Uq), np.array(U_ref))
-        _close(gq, g_ref)
+    assert_arm_closed_form(system)
 
 
 def test_gradient_of_U_in_the_parameters_equals_central_differences():

@@ -68,7 +68,12 @@ def test_payload_at_the_arm_tip_matches_the_closed_form(monkeypatch):
     """The planar arm with a payload at its tip link: M, U and the gravity torque in closed form (m3 + payload)."""
     system = from_urdf(_arm_urdf(), payload=0.45, payload_link="payload")
     monkeypatch.setitem(ARM, "m3", ARM["m3"] + 0.45)
-    Q = np.random.default_rng(2).uniform(-np.pi, np.pi, size=(20, 2))
+    assert_arm_closed_form(system)
+
+
+def assert_arm_closed_form(system, seed=2):
+    """M, U and the gravity torque of ``system`` equal the planar arm's closed form (with `ARM`'s values)."""
+    Q = np.random.default_rng(seed).uniform(-np.pi, np.pi, size=(20, 2))
     M, U, g = _terms(system, Q, np.zeros_like(Q))[:3]
     for q, Mq, Uq, gq in zip(Q, M, U, g):
         M_ref, U_ref, g_ref = _arm_closed_form(q)
