@@ -150,6 +150,28 @@ def test_bad_link_parameters_are_refused(parameters, fragment):
         from_urdf(_tree(NOMINAL), link_parameters=parameters)
 
 
+def test_joint_damping_parameters_are_the_plants_D():
+    """JOINT.damping: D = diag(d) with the parameter, exact against the URDF with that <dynamics damping>."""
+    from test_rnea import _damped_urdf
+
+    param = from_urdf(_damped_urdf(d2="1.5"), damping=True, link_parameters={"j2.damping": 0.4})
+    reference = from_urdf(_damped_urdf(d2="0.4"), damping=True)
+    q, p = jnp.array([0.3, 0.1]), jnp.array([0.5, -0.2])
+    np.testing.assert_array_equal(np.asarray(param.D(q, p)), np.asarray(reference.D(q, p)))
+    assert param.theta_names == ("j2.damping",) and param.params["damping_in_model"] is True
+    # without damping=True only the named joint is damped; the URDF's value is the nominal one
+    only = from_urdf(_damped_urdf(d2="1.5"), link_parameters={"j2.damping": None})
+    np.testing.assert_array_equal(np.asarray(only.D(q, p)), np.diag([0.0, 1.5]))
+    # other values share the compiled program
+    other = from_urdf(_damped_urdf(d2="1.5"), damping=True, link_parameters={"j2.damping": 0.9})
+    assert other.D_fn == param.D_fn and hash(other.D_fn) == hash(param.D_fn)
+    np.testing.assert_array_equal(np.asarray(other.D(q, p)), np.diag([0.7, 0.9]))
+    with pytest.raises(ModelError, match="must be >= 0"):
+        from_urdf(_damped_urdf(), link_parameters={"j1.damping": -0.1})
+    with pytest.raises(ModelError, match="not a movable"):
+        from_urdf(_damped_urdf(), link_parameters={"j9.damping": 0.1})
+
+
 def test_builder_takes_link_parameters_by_name_and_refuses_others():
     b = urdf_builder(_tree(NOMINAL), ["l4.mass", "l5.com_y"], gravity=G)
     assert b.keywords == ("l4.mass", "l5.com_y")

@@ -88,13 +88,20 @@ def _urdf_builder(path: str, **kw):
 
 
 def _urdf_varying(path: str) -> tuple:
-    """``payload`` and the inertial parameters ``LINK.KIND`` of every link of the URDF at ``path``."""
+    """``payload``, the inertial parameters ``LINK.KIND`` of every link and ``JOINT.damping`` of every movable joint."""
     from ..models._urdf_params import LINK_KINDS
     from ..models._urdf_parse import _read_xml
 
     root, _ = _read_xml(path)
     links = [el.get("name") for el in root.findall("link") if el.get("name")]
-    return _URDF_VARYING + tuple(f"{link}.{kind}" for link in links for kind in LINK_KINDS)
+    joints = [
+        el.get("name") for el in root.findall("joint") if el.get("type") in ("revolute", "continuous", "prismatic")
+    ]
+    return (
+        _URDF_VARYING
+        + tuple(f"{link}.{kind}" for link in links for kind in LINK_KINDS)
+        + tuple(f"{j}.damping" for j in joints if j)
+    )
 
 
 @functools.lru_cache(maxsize=16)

@@ -26,7 +26,7 @@ def add_model_arguments(p, *, gains=True):
         metavar="NAME=lo:hi",
         help="pera, pendulum, pelican: a model parameter's value or range, repeatable (e.g. m2=0.8:1.5); URDF "
         "arms: a link inertial LINK.KIND, KIND one of mass, com_x, com_y, com_z, ixx, iyy, izz, ixy, ixz, iyz "
-        "(e.g. panda_link3.mass=2.5:3.5); ranges: pbctune certify (robust certificate) and tune (robust tuning)",
+        "(e.g. panda_link3.mass=2.5:3.5) or a joint's damping JOINT.damping; ranges: pbctune certify (robust certificate) and tune (robust tuning)",
     )
     p.add_argument(
         "--payload",

@@ -71,8 +71,8 @@ def parameter_ranges(args, model_name: str, source: str, urdf: bool = False) -> 
             if "." not in name:
                 raise InputError(
                     f"--param {name}: a URDF arm's parameters are link inertials LINK.KIND, KIND one of "
-                    "mass, com_x, com_y, com_z, ixx, iyy, izz, ixy, ixz, iyz (e.g. --param panda_link3.mass=2.5:3.5); "
-                    "a payload is --payload KG or lo:hi."
+                    "mass, com_x, com_y, com_z, ixx, iyy, izz, ixy, ixz, iyz (e.g. --param panda_link3.mass=2.5:3.5), "
+                    "or a joint's viscous damping JOINT.damping; a payload is --payload KG or lo:hi."
                 )
         elif source != "built-in" or model_name not in RANGE_MODELS:
             raise OptionError(

@@ -39,7 +39,7 @@ import numpy as np
 from .._errors import ModelError
 from .._loop._system import MechanicalSystem
 from ._rnea import make_rnea
-from ._urdf_params import body_inertials_fn
+from ._urdf_params import ParametricDamping, body_inertials_fn
 from ._urdf_params import link_parameters as link_parameters_of
 from ._urdf_parse import _build_tree, _read_xml, _skew, _Tree
 
@@ -230,22 +230,23 @@ def _tree_key(tree: _Tree, gravity: np.ndarray, payload_at=None, link_names: tup
 _NO_THETA = np.zeros(0)
 
 
-def _jitted_functions(tree: _Tree, gravity: np.ndarray, payload_at=None, link_names: tuple = ()):
+def _jitted_functions(tree: _Tree, gravity: np.ndarray, payload_at=None, link_names: tuple = (), parametric=False):
     """Jitted ``(M, U, rnea, kinetic_terms)``, shared between systems with identical dynamics.
 
     Without a payload they are functions of ``q`` (``rnea(q, qd, qdd)``,
-    ``kinetic_terms(q, qd)``); with one (or with link parameters) they take the
+    ``kinetic_terms(q, qd)``); with one (or with link parameters, or ``parametric``) they take the
     parameter array ``theta = [m_p, link parameters...]`` last. Building the same robot twice (with any payload
     mass or parameter values) then reuses XLA's compilation cache (the jitted function objects are
     the same), which makes repeated `from_urdf` calls cheap.
     """
     link_names = tuple(link_names)
-    key = _tree_key(tree, gravity, payload_at, link_names)
+    parametric = bool(parametric or payload_at is not None or link_names)  # functions of (..., theta)
+    key = _tree_key(tree, gravity, payload_at, link_names) + ("-theta" if parametric else "")
     if key in _FUNCTION_CACHE:
         _FUNCTION_CACHE.move_to_end(key)
         return _FUNCTION_CACHE[key]
     M, U, _, rnea, kt = _make_functions(tree, gravity, payload_at, link_names)
-    if payload_at is None and not link_names:
+    if not parametric:
         fns = (
             jax.jit(lambda q: M(q, _NO_THETA)),
             jax.jit(lambda q: U(q, _NO_THETA)),
@@ -344,7 +345,9 @@ def from_urdf(
         ``mass``, ``com_x``, ``com_y``, ``com_z`` (the centre of mass in the link's
         frame, m) and ``ixx``, ``iyy``, ``izz``, ``ixy``, ``ixz``, ``iyz`` (the inertia
         about the centre of mass in the link's axes, kg m^2); the value replaces the
-        URDF's (None keeps it). Like the payload, such a parameter can be uncertain
+        URDF's (None keeps it). ``JOINT.damping`` makes a movable joint's viscous damping a
+        parameter (the plant's ``D = diag(d)``, the other joints' entries the URDF's damping with
+        ``damping=True``, else 0). Like the payload, such a parameter can be uncertain
         (`robust_certify` with ``{"panda_link3.mass": (2.5, 3.5)}``) or swept, and
         systems that differ only in these values share their compiled programs.
 
@@ -441,10 +444,12 @@ def _system_from_urdf(
         payload_at, theta = (body, r), {"payload": _check_payload(payload_mass)}
     elif payload_link is not None:
         raise ModelError(f"payload_link={payload_link!r} was given without a payload mass; give payload=MASS (kg).")
-    links = link_parameters_of(tree, link_parameters)
-    if links:
-        theta = {**(theta or {}), **links}
-    M, U, _, kinetic_terms = _jitted_functions(tree, g, payload_at, tuple(links))
+    given = link_parameters_of(tree, link_parameters)
+    links = {k: v for k, v in given.items() if not k.endswith(".damping")}
+    damped = {k: v for k, v in given.items() if k.endswith(".damping")}  # theta: payload, inertials, dampings
+    if given:
+        theta = {**(theta or {}), **links, **damped}
+    M, U, _, kinetic_terms = _jitted_functions(tree, g, payload_at, tuple(links), parametric=bool(theta))
     n = len(tree.joint_names)
     lower, upper = np.array(tree.lower, dtype=float), np.array(tree.upper, dtype=float)
     lo = np.where(np.isfinite(lower), lower, np.where(np.isfinite(upper), upper - 2 * np.pi, -np.pi))
@@ -461,7 +466,7 @@ def _system_from_urdf(
         velocity_limits=[float(v) for v in tree.velocity],
         joint_damping=[float(v) for v in tree.damping],
         joint_friction=[float(v) for v in tree.friction],
-        damping_in_model=bool(damping),
+        damping_in_model=bool(damping or damped),
         link_masses=dict(tree.link_masses),
         body_masses=[float(v) for v in tree.mass],
         total_moving_mass=float(tree.mass.sum()),
@@ -483,10 +488,10 @@ def _system_from_urdf(
         assumptions.append("joints locked (treated as rigid): " + ", ".join(f"{k} = {v:g}" for k, v in locked.items()))
     if theta is not None:  # the assumptions are format templates of the parameters
         assumptions = [a.replace("{", "{{").replace("}", "}}") for a in assumptions]
-    if links:
+    if given:
         assumptions.append(
-            "link inertial parameters that are model parameters (the URDF's values replaced): "
-            + ", ".join(f"{k} = {{{k}:g}}" for k in links)
+            "link inertial and joint damping parameters that are model parameters (the URDF's values "
+            "replaced): " + ", ".join(f"{k} = {{{k}:g}}" for k in given)
         )
     if payload_at is not None:
         off = [float(v) for v in payload_offset]
@@ -496,7 +501,13 @@ def _system_from_urdf(
         )
         params.update(payload_link=payload_link, payload_offset=off)
     D = None
-    if damping:
+    if damped:  # D = diag(d): the named joints' parameters, the others the URDF's damping (with damping=True) or 0
+        d = np.asarray(tree.damping, dtype=np.float64) if damping else np.zeros(n)
+        first = len(theta or {}) - len(damped)
+        D = ParametricDamping(
+            d, [(list(tree.joint_names).index(k[: -len(".damping")]), first + i) for i, k in enumerate(damped)]
+        )
+    elif damping:
         d = np.asarray(tree.damping, dtype=np.float64)
         D = _ConstantDamping(d)
     return MechanicalSystem(

@@ -8,6 +8,9 @@ A parameter is named ``LINK.KIND`` with ``KIND`` one of
   mass, in the link's axes (kg m^2; the URDF's ``<inertia>`` when its ``<inertial>`` origin has
   no rotation).
 
+A joint's viscous damping (``<dynamics damping>``) is a parameter too, named ``JOINT.damping``
+(N m s/rad or N s/m), with `ParametricDamping` as the plant's ``D``.
+
 Each named parameter becomes an entry of the system's ``theta`` (`MechanicalSystem`), whose
 nominal value is the URDF's. The dynamics are then functions of ``theta``: the body that carries
 the link (the link lumped into its movable joint's body, `_urdf_parse`) has the mass, first moment
@@ -28,7 +31,7 @@ import numpy as np
 
 from .._errors import ModelError
 
-__all__ = ["LINK_KINDS", "body_inertials_fn", "check_link_values", "link_parameters"]
+__all__ = ["LINK_KINDS", "ParametricDamping", "body_inertials_fn", "check_link_values", "link_parameters"]
 
 #: The inertial parameters of a link, in the order of a parameter name's ``KIND``.
 LINK_KINDS = ("mass", "com_x", "com_y", "com_z", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")
@@ -38,10 +41,17 @@ _INERTIA_INDEX = {"ixx": (0, 0), "iyy": (1, 1), "izz": (2, 2), "ixy": (0, 1), "i
 def _split(name: str, tree) -> tuple[str, str]:
     link, dot, kind = str(name).rpartition(".")
     links = tree.link_inertials or {}
+    if dot and kind == "damping":
+        if link not in tree.joint_names:
+            raise ModelError(
+                f"joint parameter {name!r}: {link!r} is not a movable (unlocked) joint of this URDF; its joints "
+                f"are {list(tree.joint_names)}."
+            )
+        return link, kind
     if not dot or kind not in LINK_KINDS:
         raise ModelError(
             f"link parameter {name!r}: expected LINK.KIND with KIND one of {', '.join(LINK_KINDS)} "
-            f"(e.g. {tree.body_links[-1][0]}.mass)."
+            f"(e.g. {tree.body_links[-1][0]}.mass), or JOINT.damping (e.g. {tree.joint_names[-1]}.damping)."
         )
     if link not in links:
         raise ModelError(f"link parameter {name!r}: {link!r} is not a link of this URDF; links are {sorted(links)}.")
@@ -55,7 +65,9 @@ def _split(name: str, tree) -> tuple[str, str]:
 
 
 def nominal_value(tree, link: str, kind: str) -> float:
-    """The URDF's value of one inertial parameter of ``link``."""
+    """The URDF's value of one inertial parameter of ``link`` (or a joint's ``<dynamics damping>``)."""
+    if kind == "damping":
+        return float(tree.damping[list(tree.joint_names).index(link)])
     m, com, inertia = (tree.link_inertials or {})[link]
     if kind == "mass":
         return float(m)
@@ -113,7 +125,13 @@ def _link_inertial(tree, link: str, values: Mapping[str, float]):
 def check_link_values(tree, values: Mapping[str, float]) -> None:
     """Refuse values that make a link physically impossible: a negative mass, an inertia that is not
     positive semidefinite or breaks the triangle inequality of its principal moments."""
-    for link in sorted({k.rpartition(".")[0] for k in values}):
+    for name, v in values.items():
+        if name.endswith(".damping") and v < 0:
+            raise ModelError(
+                f"joint parameter {name!r}: damping {v:g} must be >= 0 (a negative damping injects energy; "
+                "the plant would not be passive)."
+            )
+    for link in sorted({k.rpartition(".")[0] for k in values if not k.endswith(".damping")}):
         m, _, inertia = _link_inertial(tree, link, values)
         given = {k: v for k, v in values.items() if k.rpartition(".")[0] == link}
         if m < 0:
@@ -187,3 +205,28 @@ def body_inertials_fn(tree, names: tuple, offset: int):
         return m, h, Io
 
     return body_inertials
+
+
+class ParametricDamping:
+    """``D(q, p, theta) = diag(d)`` with ``d_j = theta[i]`` for the joints whose damping is a parameter.
+
+    Hashable by value (its nominal vector and index pairs): systems that differ only in the parameters'
+    values share one compiled program.
+    """
+
+    def __init__(self, d, pairs):
+        self.d = tuple(float(v) for v in d)
+        self.pairs = tuple((int(j), int(i)) for j, i in pairs)
+
+    def __call__(self, q, p, theta=None):
+        d = jnp.asarray(self.d, dtype=jnp.result_type(q, p, float))
+        if theta is not None:
+            for j, i in self.pairs:
+                d = d.at[j].set(theta[i])
+        return jnp.diag(d)
+
+    def __eq__(self, other):
+        return isinstance(other, ParametricDamping) and (other.d, other.pairs) == (self.d, self.pairs)
+
+    def __hash__(self):
+        return hash(("ParametricDamping", self.d, self.pairs))
