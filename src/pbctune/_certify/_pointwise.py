@@ -120,10 +120,22 @@ def rates_at(fam, x, eps):
     return lam, -Sdot / (2.0 * lyap.S(x, geo=geo))
 
 
-#: Block of `_mu_block`: matrices per call and values of eps per call. Every stack and every eps vector is
-#: cut into blocks of exactly this shape (the last ones padded), so one compiled program per n serves the grid,
-#: the bisection on the active set and the exact evaluations alike (each new shape cost a 6 s compile).
-_MU_MATRICES, _MU_EPS = 1024, 16
+#: Blocks of `_mu_block`: matrices per call and values of eps per call. Every stack is cut into blocks of
+#: 1024 matrices and its remainder into blocks of 128 (the last one padded), every eps vector into blocks of
+#: 16: two compiled programs per n serve the grid, the searches on the active set (a few hundred matrices:
+#: a 1024 block would be mostly padding, 2.7x the work on a UR5) and the exact evaluations alike.
+_MU_MATRICES, _MU_SMALL, _MU_EPS = 1024, 128, 16
+
+
+def _matrix_blocks(k: int):
+    """``(start, size)`` of the blocks of a stack of ``k`` matrices: 1024 each, then 128 each (padded)."""
+    start = 0
+    while k - start >= _MU_MATRICES:
+        yield start, _MU_MATRICES
+        start += _MU_MATRICES
+    while start < k:
+        yield start, _MU_SMALL
+        start += _MU_SMALL
 
 
 @eqx.filter_jit
@@ -139,8 +151,9 @@ def min_eig_values(P0, P1, eps):
     out = np.empty((len(eps), len(P0)))
     for j0, eb, ne in chunks(eps, _MU_EPS):
         ej = jnp.asarray(eb)
-        for k0, b0, nk in chunks(P0, _MU_MATRICES):
-            b1, _ = pad_rows(P1[k0 : k0 + _MU_MATRICES], _MU_MATRICES)
+        for k0, size in _matrix_blocks(len(P0)):
+            b0, nk = pad_rows(P0[k0 : k0 + size], size)
+            b1, _ = pad_rows(P1[k0 : k0 + size], size)
             out[j0 : j0 + ne, k0 : k0 + nk] = np.asarray(_mu_block(jnp.asarray(b0), jnp.asarray(b1), ej))[:ne, :nk]
     return out
 

@@ -128,6 +128,10 @@ class _Mu:
     def exact(self, eps):
         return float(min_eig_over(self.P0, self.P1, eps)[0])
 
+    def exact_many(self, eps):
+        """`exact` at each value of ``eps`` (one pass over the samples for up to 16 values)."""
+        return [float(v) for v in min_eig_over(self.P0, self.P1, np.asarray(eps, float))]
+
 
 def _finish(rc, H, C, Hd, Cd, onb, th, HH, HC, Jc, dx2):
     """Fill the level and ``k1, k2`` of a rate certificate from the design samples."""
@@ -173,8 +177,6 @@ def _paper_and_corrected(d, origin, on_boundary, *, beta_min, beta_max, A_norm, 
 
     le, _ = _grid_max(paper_f, np.log(grid[pos[0]]) - 2, np.log(eps_hi))
     paper.epsilon = float(np.exp(le))
-    mu_paper = mu.exact(paper.epsilon)
-    paper.rate = float(beta_max * mu_paper / (1 + paper.epsilon * A_norm * beta_max))
 
     def corr_f(le):
         e = np.exp(le)
@@ -183,7 +185,10 @@ def _paper_and_corrected(d, origin, on_boundary, *, beta_min, beta_max, A_norm, 
     top = min(eps_hi, eps_k1 * (1 - 1e-9))
     le, _ = _grid_max(corr_f, np.log(top) - 30, np.log(top))
     e = float(np.exp(le))
-    val = mu.exact(e) * beta_min**2 / (beta_max * (1 + e * Phi_norm * beta_max))
+    # both reported values on every sample, in one pass (one block of eps values)
+    mu_paper, mu_corr = mu.exact_many([paper.epsilon, e])
+    paper.rate = float(beta_max * mu_paper / (1 + paper.epsilon * A_norm * beta_max))
+    val = mu_corr * beta_min**2 / (beta_max * (1 + e * Phi_norm * beta_max))
     if val > 0:
         corrected.rate, corrected.epsilon = float(val), e
         corrected.level = _sublevel_rate(d["H"], d["C"], d["Hdot"], d["Cdot"], on_boundary, np.array([e]))[1]
