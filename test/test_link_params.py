@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pbctune import cli, pid_pbc, robust_certify
+from pbctune import cli, local_rate, mismatched_loop, pid_pbc
 from pbctune._errors import InputError, ModelError
 from pbctune.models import from_urdf, urdf_builder
 from test_payload import _close, _terms, assert_arm_closed_form
@@ -181,19 +181,22 @@ def test_builder_takes_link_parameters_by_name_and_refuses_others():
         b(**{"l3.mass": 1.0})
 
 
-def test_degenerate_box_of_a_link_parameter_equals_the_nominal_certificate():
+def test_builder_at_the_nominal_values_gives_the_nominal_loop():
+    """The true loop (`mismatched_loop`) of the builder's nominal arm is the nominal loop: q_eq = q*, same rate."""
     b = urdf_builder(_arm_urdf(), ["link2.mass"])
     cl = pid_pbc(b(), kp=[20.0, 15.0], ki=[60.0, 40.0], q_star=[0.3, 0.2])
-    rc = robust_certify(cl, {"link2.mass": (0.9, 0.9)}, builder=b, n_samples=256, empirical=False, max_certified=1)
-    assert rc.worst_true_local_rate == pytest.approx(rc.points[0].true_local_rate, rel=1e-12)
-    assert rc.worst_steady_state_error < 1e-9  # nominal plant: q_eq = q*
+    loop, q_eq = mismatched_loop(cl, b(**{"link2.mass": 0.9}))
+    np.testing.assert_allclose(q_eq, [0.3, 0.2], atol=1e-12)
+    assert local_rate(loop) == pytest.approx(local_rate(cl), rel=1e-12)
+    heavier, q_eq2 = mismatched_loop(cl, b(**{"link2.mass": 1.1}))
+    assert np.abs(q_eq2 - np.array([0.3, 0.2])).max() > 1e-4  # (21) compensates the nominal gravity at q* only
 
 
 def test_cli_certify_a_urdf_with_a_link_mass_range(tmp_path, capsys):
     path = tmp_path / "arm.urdf"
     path.write_text(_arm_urdf())
     argv = ["certify", "--urdf", str(path), "--param", "link2.mass=0.8:1.1", "--q-star", "0.3,0.2"]
-    argv += ["--kp", "20,15", "--ki", "60,40", "--json", "--no-simulate", "--samples", "256"]
+    argv += ["--kp", "20,15", "--ki", "60,40", "--json", "--no-simulate", "--no-optimize", "--samples", "256"]
     assert cli.main(argv) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["parameter_box"]["link2.mass"] == {"lo": 0.8, "hi": 1.1, "nominal": 0.9}
