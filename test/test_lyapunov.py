@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import pbctune
-from conftest import KD_FULL, N_POINTS, batch, pera_loop, random_states, rel_rows
+from conftest import N_POINTS, batch, rel_rows
 from pbctune import Lyapunov, LyapunovFamily, canonical_form
 
 EPS = 0.02
@@ -65,11 +65,11 @@ _batch_lyap = batch(_lyap)
 
 @pytest.fixture(scope="module")
 def lyap(pera_sims):
+    """The identities at states of a simulated PERA S1 trajectory (the full K_D case: test_lyapunov_kd.py)."""
     cl, sim = pera_sims["S1"]
     X = sim.x[:, 1:40:3].reshape(-1, 6)
     X = X[np.linalg.norm(X - sim.x_star, axis=1) > 1e-3][:32]
-    cl_kd = pera_loop("S1", kd=KD_FULL)
-    return {"traj": _batch_lyap(cl, X), "kd": _batch_lyap(cl_kd, random_states(cl_kd, k=32, radius=0.4, seed=4))}
+    return _batch_lyap(cl, X)
 
 
 def _close(a, b, rtol):
@@ -80,25 +80,18 @@ def _close(a, b, rtol):
     assert err <= rtol, err
 
 
-@pytest.mark.parametrize("where", ["traj", "kd"])
-@pytest.mark.parametrize("phi", ["AT", "Ainv", "const"])
-def test_Sdot_8_equals_autodiff(lyap, where, phi):
-    r = lyap[where]
+def check_Sdot_8_equals_autodiff(r, phi):
     _close(r[f"Sdot_{phi}"], r[f"Sdot_ad_{phi}"], 1e-10)
     assert np.abs(r[f"Sdot_{phi}"]).max() > 1e-3
 
 
-@pytest.mark.parametrize("where", ["traj", "kd"])
-def test_Upsilon_10_is_the_symmetric_part_of_9(lyap, where):
-    r = lyap[where]
+def check_Upsilon_10_is_the_symmetric_part_of_9(r):
     U, Up = r["Ups_sym"], r["Ups_paper"]
     assert rel_rows(Up, U).max() <= 1e-10
     assert np.abs(Up - np.swapaxes(Up, 1, 2)).max() <= 1e-12 * np.abs(Up).max()
 
 
-@pytest.mark.parametrize("where", ["traj", "kd"])
-def test_family_reproduces_Lyapunov(lyap, where):
-    r = lyap[where]
+def check_family_reproduces_Lyapunov(r):
     for fam, ref in (
         ("fam_S_AT", "S_AT"),
         ("fam_Sdot_AT", "Sdot_AT"),
@@ -115,6 +108,19 @@ def test_family_reproduces_Lyapunov(lyap, where):
     _close(r["Hdot"], r["minus_pDp"], 1e-12)
     assert np.all(r["Hdot"] <= 1e-12 * np.abs(r["Hdot"]).max())
     _close(r["C_AT"], r["eps_Udot"], 1e-12)
+
+
+@pytest.mark.parametrize("phi", ["AT", "Ainv", "const"])
+def test_Sdot_8_equals_autodiff(lyap, phi):
+    check_Sdot_8_equals_autodiff(lyap, phi)
+
+
+def test_Upsilon_10_is_the_symmetric_part_of_9(lyap):
+    check_Upsilon_10_is_the_symmetric_part_of_9(lyap)
+
+
+def test_family_reproduces_Lyapunov(lyap):
+    check_family_reproduces_Lyapunov(lyap)
 
 
 def test_Sdot_equals_finite_difference_along_a_trajectory(pera_sims):
