@@ -125,3 +125,12 @@ def test_cli_sweep_refuses_a_payload_range(arm_file, tmp_path, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "parameter ranges (payload=0:1)" in err and "--vary NAME=lo:hi:count" in err
+
+
+def test_parameter_lists_summarize_link_and_joint_parameters():
+    from pbctune._sweep._spec import describe_parameters
+
+    text = describe_parameters(["payload", "l1.mass", "l1.ixx", "l2.mass", "j1.damping", "j2.damping"])
+    assert text.startswith("payload, LINK.KIND (KIND: mass, com_x")
+    assert "for LINK one of l1, l2" in text and text.endswith("JOINT.damping for JOINT one of j1, j2")
+    assert "j1," not in text.split("JOINT")[0]  # joints are not listed as links

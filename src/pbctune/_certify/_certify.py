@@ -233,7 +233,7 @@ def certify(
         A_norm=bounds["A_norm"],
         Phi_norm=bounds["Phi_norm"],
     )
-    if prove is True or (prove == "auto" and n <= AUTO_PROVE_MAX_DOF):
+    if wants_proof(prove, n):
         prove_certificate(cert, prove_budget_s, seed, say)
         lap("prove")
     if empirical:
@@ -325,6 +325,11 @@ def _cap_levels_at_boundary(cf, fams, region, Jc, seed, sharp, corrected, optimi
                 cf, fams, region, HH2 + np.tensordot(th, HC2, 1), Jc, lambda dd: dd["H"] + dd["C_opt"] @ th, seed
             ),
         )
+
+
+def wants_proof(prove, n: int) -> bool:
+    """Whether ``prove`` (True, False or "auto") asks for a proof of a loop of ``n`` degrees of freedom."""
+    return prove is True or (prove == "auto" and n <= AUTO_PROVE_MAX_DOF)
 
 
 def check_prove_arguments(prove, budget) -> None:

@@ -118,9 +118,6 @@ class _Mu:
         act = np.unique(np.argsort(lam, axis=1)[:, :48].ravel())
         self.aP0, self.aP1 = P0[act], P1[act]
 
-    def __call__(self, eps):
-        return float(min_eig_over(self.aP0, self.aP1, eps)[0])
-
     def many(self, eps):
         """``mu`` on the active set at each value of the vector ``eps`` (one call per 16 values)."""
         return min_eig_over(self.aP0, self.aP1, np.asarray(eps, float))

@@ -78,15 +78,18 @@ def _names(gain_names: Sequence[str], n: int, m: int, params: Sequence[str]) -> 
 
 
 def describe_parameters(params) -> str:
-    """The parameter names, with a URDF's link parameters ``LINK.KIND`` summarized by link."""
+    """The parameter names, a URDF's link parameters ``LINK.KIND`` summarized by link, ``JOINT.damping`` by joint."""
     plain = [p for p in params if "." not in p]
-    links = list(dict.fromkeys(p.rpartition(".")[0] for p in params if "." in p))
+    links = list(dict.fromkeys(p.rpartition(".")[0] for p in params if "." in p and not p.endswith(".damping")))
+    joints = [p.rpartition(".")[0] for p in params if p.endswith(".damping")]
     out = plain[:]
     if links:
         out.append(
             "LINK.KIND (KIND: mass, com_x, com_y, com_z, ixx, iyy, izz, ixy, ixz, iyz) for LINK one of "
             + ", ".join(links)
         )
+    if joints:
+        out.append("JOINT.damping for JOINT one of " + ", ".join(joints))
     return ", ".join(out)
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._certify._certify import AUTO_PROVE_MAX_DOF, check_prove_arguments, prove_certificate
+from .._certify._certify import check_prove_arguments, prove_certificate, wants_proof
 from .._errors import CertificateError, PbcError
 from .._util._json import jsonable
 from .._util._options import check_choice
@@ -210,7 +210,7 @@ def synthesize(
             f"{(c if certified else r_true):.6g} 1/s reaches the target {req.alpha:.6g} 1/s"
         )
     cl = space.closed_loop(result_th)
-    if cert is not None and (prove is True or (prove == "auto" and cert.canonical.n <= AUTO_PROVE_MAX_DOF)):
+    if cert is not None and wants_proof(prove, cert.canonical.n):
         ts = time.perf_counter()
         prove_certificate(cert, prove_budget_s, seed, progress)
         timings["prove"] = time.perf_counter() - ts

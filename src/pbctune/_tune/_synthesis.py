@@ -10,7 +10,7 @@ import numpy as np
 
 from .._errors import PbcError
 from .._util._io import atomic_write_text
-from .._util._json import jsonable
+from .._util._json import finite_or_none, jsonable
 from ._gain_space import GainSpace
 
 __all__ = ["Synthesis"]
@@ -138,7 +138,7 @@ class Synthesis:
                 "region": c.region.describe(c.canonical.n),
                 "samples_checked": int(c.samples_checked),
                 "seed": int(c.samples.seed),
-                "proven_rate": c.proven_rate if np.isfinite(c.proven_rate) else None,
+                "proven_rate": finite_or_none(c.proven_rate),
                 "proof": c.proof,
             }
         if self.space.kind == "pid":

@@ -163,9 +163,8 @@ def _given_parameters(args, spec) -> tuple:
     if spec.urdf is not None and (payload or given):
         if payload:
             given = {**_payload_parameter(args, spec), **given}
-        builder = _urdf_builder(spec, args, tuple(k for k in given if k != "payload"), payload)
-        builder()  # refuses unknown links and kinds by name (ModelError)
-        return given, builder
+        # unknown links and kinds are refused by name when the nominal arm is built (_nominal_system)
+        return given, _urdf_builder(spec, args, tuple(k for k in given if k != "payload"), payload)
     if not given:
         return {}, None
     builder = getattr(models, RANGE_MODELS[spec.name])

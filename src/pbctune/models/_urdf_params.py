@@ -146,10 +146,10 @@ def check_link_values(tree, values: Mapping[str, float]) -> None:
             )
 
 
-def _contribution(m, com, inertia, R, p):
-    """A link's mass, first moment and inertia about its body's origin (body axes)."""
+def _contribution(m, com, inertia, R, p, xp=np):
+    """A link's mass, first moment and inertia about its body's origin (body axes); ``xp``: numpy or jax.numpy."""
     c = p + R @ com
-    return m, m * c, R @ inertia @ R.T + m * ((c @ c) * np.eye(3) - np.outer(c, c))
+    return m, m * c, R @ inertia @ R.T + m * ((c @ c) * np.eye(3) - xp.outer(c, c))
 
 
 def body_inertials_fn(tree, names: tuple, offset: int):
@@ -173,35 +173,32 @@ def body_inertials_fn(tree, names: tuple, offset: int):
         h0[body] -= dh
         I0[body] -= dI
     index = {nm: offset + i for i, nm in enumerate(names)}
-    placed = []
-    for link in links:
-        body, R, p = tree.link_frames[link]
-        nominal = _link_inertial(tree, link, {})
-        placed.append((link, body, np.asarray(R, float), np.asarray(p, float), nominal))
-    eye = np.eye(3)
+    placed = [(link, *tree.link_frames[link], _link_inertial(tree, link, {})) for link in links]
 
-    def value(theta, link, kind, default):
-        i = index.get(f"{link}.{kind}")
-        return default if i is None else theta[i]
+    def link_values(theta, link, nominal):
+        """``(m, com, I)`` of ``link``: its parameters from ``theta``, the rest the URDF's."""
+
+        def get(kind, default):
+            i = index.get(f"{link}.{kind}")
+            return default if i is None else theta[i]
+
+        m, com, inertia = nominal
+        cl = jnp.stack([get(f"com_{a}", com[k]) for k, a in enumerate("xyz")])
+        Il = jnp.asarray(inertia)
+        for kind, (i, j) in _INERTIA_INDEX.items():
+            k = index.get(f"{link}.{kind}")
+            if k is not None:
+                Il = Il.at[i, j].set(theta[k]).at[j, i].set(theta[k])
+        return get("mass", m), cl, Il
 
     def body_inertials(theta):
         m, h, Io = jnp.asarray(m0), jnp.asarray(h0), jnp.asarray(I0)
-        for link, body, R, p, (mn, cn, In) in placed:
-            ml = value(theta, link, "mass", mn)
-            cl = jnp.stack([value(theta, link, f"com_{a}", cn[k]) for k, a in enumerate("xyz")])
-            rows = []
-            for i in range(3):
-                row = []
-                for j in range(3):
-                    kind = next((kd for kd, ij in _INERTIA_INDEX.items() if ij in ((i, j), (j, i))), None)
-                    row.append(value(theta, link, kind, In[i, j]) if kind is not None else In[i, j])
-                rows.append(jnp.stack([jnp.asarray(v, jnp.float64) for v in row]))
-            Il = jnp.stack(rows)
-            c = p + R @ cl
+        for link, body, R, p, nominal in placed:
+            dm, dh, dI = _contribution(*link_values(theta, link, nominal), np.asarray(R), np.asarray(p), xp=jnp)
             sel = np.eye(n)[body]
-            m = m + ml * sel
-            h = h + sel[:, None] * (ml * c)
-            Io = Io + sel[:, None, None] * (R @ Il @ R.T + ml * ((c @ c) * eye - jnp.outer(c, c)))
+            m = m + dm * sel
+            h = h + sel[:, None] * dh
+            Io = Io + sel[:, None, None] * dI
         return m, h, Io
 
     return body_inertials
