@@ -201,7 +201,15 @@ def test_cli_certify_a_urdf_with_a_link_mass_range(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["parameter_box"]["link2.mass"] == {"lo": 0.8, "hi": 1.1, "nominal": 0.9}
     assert d["certified_rate"] <= d["worst_true_local_rate"]
-    assert d["worst_steady_state_error"] > 0  # (21) uses the nominal gravity at q*: other masses move q_eq
+    # attacked by an independent dense grid of the box: no mass decays slower than the robust rate claims,
+    # and the optimizer's worst is the grid's minimum or below it
+    b = urdf_builder(str(path), ["link2.mass"])
+    # the command line's law for a fully actuated URDF arm: (35), designed on the nominal mass
+    cl = pid_pbc(b(), kp=[20.0, 15.0], ki=[60.0, 40.0], q_star=[0.3, 0.2], gravity_compensation=True)
+    grid = [local_rate(mismatched_loop(cl, b(**{"link2.mass": m}))[0]) for m in np.linspace(0.8, 1.1, 31)]
+    assert min(grid) >= d["certified_rate"]
+    assert d["worst_true_local_rate"] <= min(grid) * (1 + 1e-9)
+    assert d["worst_steady_state_error"] > 0  # (35) compensates the nominal gravity: other masses move q_eq
     assert cli.main(argv[:3] + ["--param", "link2.weight=1:2", "--json"]) == 2
     assert "expected LINK.KIND" in capsys.readouterr().err
     assert cli.main(argv[:3] + ["--param", "m2=1:2", "--json"]) == 2
