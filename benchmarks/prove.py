@@ -62,7 +62,7 @@ def _robot_loop(name):
     return pb.pid_pbc(sysm, spec.kp, spec.ki, spec.kd, q_star=spec.q_star, gravity_compensation=True)
 
 
-def run(name, build, budget, which="sharp"):
+def run(name, build, budget, which="sharp", method="split"):
     cl, reg = build()
     region = None
     if reg == "large":  # |q - q*| <= 0.5 rad, joint speeds <= 5 rad/s
@@ -73,7 +73,9 @@ def run(name, build, budget, which="sharp"):
     rc = cert.best if which == "best" else getattr(cert, which)
     claimed = cert.falsifier.get(rc.name, {}).get("claimed_rate", rc.rate)
     t0 = time.perf_counter()
-    pf = prove_rate(cert, rc.name, level=rc.level * (1 - 1e-6), budget_s=budget)  # as certify(..., prove=True)
+    pf = prove_rate(
+        cert, rc.name, level=rc.level * (1 - 1e-6), budget_s=budget, method=method
+    )  # as certify(..., prove=True)
     t_prove = time.perf_counter() - t0
     lowered = " (level lowered: claimed set leaves the region)" if pf.info.get("level_lowered") else ""
     tr = cert.true_local_rate
@@ -93,11 +95,14 @@ def main(argv=None):
     ap.add_argument("--cases", default=",".join(cases()))
     ap.add_argument("--budget", type=float, default=120.0)
     ap.add_argument("--which", default="sharp", choices=["sharp", "best", "optimized"])
+    ap.add_argument(
+        "--method", default="split", choices=["split", "full"], help="branch over q only, or the whole state"
+    )
     args = ap.parse_args(argv)
     allc = cases()
     for name in args.cases.split(","):
         try:
-            run(name, allc[name], args.budget, args.which)
+            run(name, allc[name], args.budget, args.which, args.method)
         except Exception as exc:  # noqa: BLE001  report and go on: one unsupported model does not stop the table
             print(f"{name:16s} FAILED: {type(exc).__name__}: {str(exc)[:300]}", flush=True)
 

@@ -26,14 +26,16 @@ import numpy as np
 
 from .._errors import PbcError
 from .._rigorous._arb import ArbBackend
-from .._rigorous._bnb import BoxProver, _Tree
+from .._rigorous._bnb import BoxProver
 from .._rigorous._interval import IntervalBackend
+from .._rigorous._split import SplitProver
 from ._proof_result import ASSUMPTIONS, Proof
 
-__all__ = ["Proof", "prove_claim", "prove_rate", "ASSUMPTIONS", "SCREEN_SHARE"]
+__all__ = ["Proof", "prove_claim", "prove_rate", "ASSUMPTIONS", "METHODS"]
 
-#: Share of `prove_rate`'s budget for the bisection's interval screens; the rest is for the arb re-proof.
-SCREEN_SHARE = 0.7
+#: Branch-and-bound methods: "split" partitions the q-half of the state only, with the p bounds that
+#: ``S <= c`` implies (`SplitProver`); "full" partitions the whole state (`BoxProver`).
+METHODS = ("split", "full")
 
 
 # ----------------------------------------------------------------------------- S and Sdot of the closed loop
@@ -190,15 +192,16 @@ class _Session:
     """One ``(closed loop, S, region, c)``: the faces' proof and the decrease tree, reused across rates."""
 
     # set by `_session` after construction
+    method: str
     cl: Any
     coords: str
     cf: Any
     gstar: float
 
-    def __init__(self, pr: BoxProver, level: float, k1_floor: float, max_boxes: int, seed: int):
+    def __init__(self, pr: Any, level: float, k1_floor: float, max_boxes: int, seed: int):  # BoxProver | SplitProver
         self.pr, self.level, self.k1_floor, self.max_boxes, self.seed = pr, float(level), k1_floor, max_boxes, seed
         self.faces = None  # (status, witness, k-info) once done
-        self.tree: Optional[_Tree] = None
+        self.tree: Optional[Any] = None  # a _Tree (full) or _STree (split)
         self.boxes = 0
         self.depth = 0
 
@@ -264,21 +267,19 @@ def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=Fals
 
     Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None.
     """
-    res = pr.confirm(tree.lo, tree.hi, kinds, alpha, level, k1_floor, deadline=deadline)
+    split = isinstance(pr, SplitProver)
+    if split:
+        res = pr.confirm(tree, kinds, alpha, level, k1_floor, deadline=deadline)
+    else:
+        res = pr.confirm(tree.lo, tree.hi, kinds, alpha, level, k1_floor, deadline=deadline)
     k1, k2 = res["k1"], res["k2"]
     bad = np.nonzero(~res["ok"])[0]
     if len(bad) == 0:
         return k1, k2
     if depth >= 3 or time.perf_counter() > deadline:
         return None
-    sub = tree.take(bad)
-    dim = np.argmax((sub.hi - sub.lo) / pr.h, axis=1)
-    from .._rigorous._bnb import _split
-
-    lo2, hi2 = _split(sub.lo, sub.hi, dim)
-    near = np.zeros(len(lo2), bool) if faces else pr.is_near(lo2, hi2)
-    child = _Tree(lo2, hi2, np.concatenate([sub.depth, sub.depth]) + 1, pr.enclose(lo2, hi2, near))
-    sess.boxes += len(lo2)
+    child = pr.refine(tree.take(bad), faces)
+    sess.boxes += len(child.lo)
     st, child, ck, _, ex = pr.grow(
         child, alpha, level, k1_floor, deadline=deadline, max_boxes=sess.max_boxes, faces=faces
     )
@@ -311,6 +312,7 @@ def _result(sess, status, alpha, proven, t0, witness=None, k=(np.nan, np.nan), p
     if witness is not None and "z" in witness:
         witness = dict(witness, state=_to_state(sess, witness["z"]))
     arith = (
+        f"{'q-boxes with p bounds' if sess.method == 'split' else 'boxes of the whole state'}; "
         f"{IntervalBackend.name} screen; every leaf re-proven in {ArbBackend.name} (64 bits); witnesses in arb "
         "at 128 bits"
     )
@@ -343,12 +345,18 @@ def _to_state(sess, z):
     return np.asarray(sess.cf.from_canonical(jnp.asarray(z))).tolist() if n else z.tolist()
 
 
-def _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed):
+def _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method="full"):
     if not hasattr(region, "half_widths"):
         raise PbcError("prove supports Box regions only (a Ball region has no faces to branch on); use a Box.")
     fam, theta = _resolve(closed_loop, lyapunov)
+    if method not in METHODS:
+        raise PbcError(f"method must be one of {', '.join(map(repr, METHODS))}; got {method!r}.")
     pr = _prover(closed_loop, fam, theta, region)
-    sess = _Session(pr, level, _k1_floor(pr, k1_floor), max_boxes, seed)
+    k1f = _k1_floor(pr, k1_floor)
+    if method == "split":
+        pr = SplitProver(pr, closed_loop.n, float(level))
+    sess = _Session(pr, level, k1f, max_boxes, seed)
+    sess.method = method
     sess.cl, sess.coords, sess.cf = closed_loop, region.coordinates, fam.cf
     import jax
 
@@ -407,6 +415,7 @@ def prove_claim(
     max_boxes: int = 400_000,
     k1_floor: Optional[float] = None,
     seed: int = 0,
+    method: str = "full",
 ) -> Proof:
     r"""Prove (or refute) a certificate's claim (a)-(c) on ``Omega_c = {x in region : S(x) <= c}``.
 
@@ -427,6 +436,9 @@ def prove_claim(
         Bound on the partition's size.
     k1_floor : float, optional
         Leaves must show ``S >= k1_floor |z|^2``; default 5 % of ``lambda_min(Hess S(x*))/2``.
+    method : {"split", "full"}
+        "split" (default) branches over the configuration half of the state only, with the bounds on the
+        momenta that ``S <= c`` implies and Taylor forms in the momenta; "full" branches over the whole state.
 
     Returns
     -------
@@ -435,7 +447,7 @@ def prove_claim(
         ``witness`` is a state where the claim fails, re-evaluated in arb; else "inconclusive".
     """
     t0 = time.perf_counter()
-    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed)
+    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method)
     return _prove_at(sess, float(alpha), t0, t0 + budget_s)
 
 
@@ -472,17 +484,18 @@ def prove_rate(
     k1_floor: Optional[float] = None,
     adjust_level: bool = True,
     seed: int = 0,
+    method: str = "full",
 ) -> Proof:
     r"""The largest proven rate of ``S`` on ``Omega_c``: bisection on ``alpha``, the tree reused across steps.
 
     Give a `Certificate` (and ``which`` of its rates) or the parts
     (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
     Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
-    from ``0.9 hi``, during the first `SCREEN_SHARE` of the budget; each step gets at most 30 % of
-    what is left of it (a step that runs out counts as failed); a confirmed witness lowers ``hi``
-    to its own ``-Sdot/(2S)``. The budget is a hard deadline: the final re-proof in arb stops at it
-    (checked between chunks of leaves), and a proof it cuts short is "inconclusive". Only the final rate
-    is re-proven in arb (lower ones are tried if that fails). With ``adjust_level``,
+    from ``0.9 hi``; each step's screen gets at most 30 % of the budget left (a step that runs out
+    counts as failed), and a rate the screen passes is re-proven in arb at once, so the best rate
+    proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
+    to its own ``-Sdot/(2S)``. The budget is a hard deadline: the re-proof in arb stops at it
+    (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
     a level whose set leaves the region (a face witness with ``S(w) <= c``) is
     lowered below ``S(w)`` until (a) is proven; ``info`` records the claimed level
     and the face witness, and ``level`` is the one proven.
@@ -500,7 +513,7 @@ def prove_rate(
         closed_loop, lyapunov, region = cl["closed_loop"], cl["lyapunov"], cl["region"]
         level = cl["level"] if level is None else level
         alpha_max = cl["alpha"] if alpha_max is None else alpha_max
-    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed)
+    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method)
     st, w = sess.prove_faces(deadline)
     level_note = None
     for _ in range(6):  # the claimed level leaves the region: prove on the largest sublevel set the faces allow
@@ -510,7 +523,7 @@ def prove_rate(
         assert level is not None  # _session has taken float(level)
         new_level = float(w["S"]) * (1 - 1e-6)
         level_note = level_note or {"claimed_level": float(level), "face_witness": _to_state(sess, w["z"])}
-        sess = _session(closed_loop, lyapunov, region, new_level, k1_floor, max_boxes, seed)
+        sess = _session(closed_loop, lyapunov, region, new_level, k1_floor, max_boxes, seed, method)
         st, w = sess.prove_faces(deadline)
     if st != "proven":
         return _result(
@@ -531,30 +544,30 @@ def prove_rate(
             claim_witness = dict(claim_witness, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
             claim_status = "refuted"
     hi = min(hi, alpha_max) if alpha_max is not None else hi
-    tried, screened, lo = [], [], 0.0
+    tried, lo, proof = [], 0.0, None
     a = 0.9 * hi
-    screen_end = t0 + SCREEN_SHARE * budget_s  # the rest of the budget is the final arb confirmation's
-    while time.perf_counter() < screen_end and hi > 0 and a > 0:
-        remaining = screen_end - time.perf_counter()
-        step_end = min(time.perf_counter() + max(0.3 * remaining, 1.0), screen_end)
+    while time.perf_counter() < deadline and hi > 0 and a > 0:
+        remaining = deadline - time.perf_counter()
+        step_end = min(time.perf_counter() + max(0.3 * remaining, 1.0), deadline)
         st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
-        tried.append((float(a), st))
         if st == "proven":
-            screened.append(a)
-            lo = a
-        else:
+            # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
+            # rate proven so far is always in hand when the budget ends
+            pf = _prove_at(sess, a, t0, deadline)
+            st = pf.status if pf.status != "proven" else "proven"
+            if pf.status == "proven":
+                proof, lo = pf, a
+            elif pf.status == "refuted" and pf.witness is not None:
+                w = pf.witness
+        tried.append((float(a), st))
+        if st != "proven":
             hi = min(a, float(w.get("rate_at_witness", a))) if w is not None else a
             if w is not None and claim_witness is None and alpha_max is not None and a <= alpha_max:
                 claim_status, claim_witness = "refuted", w
         if hi - lo <= rel_tol * hi:
             break
         a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
-    proof = None
-    for a in sorted(screened, reverse=True):
-        proof = _prove_at(sess, a, t0, deadline)  # a hard deadline: leaves left unconfirmed make it inconclusive
-        if proof.status == "proven":
-            break
-    if proof is None or proof.status != "proven":
+    if proof is None:
         return _result(
             sess,
             "inconclusive" if claim_status is None else claim_status,

@@ -70,6 +70,7 @@ class BoxProver:
 
     # methods defined as module functions below and attached to the class after it (`_grow`, ...)
     grow: Callable[..., tuple]
+    refine: Callable[..., "_Tree"]
     _split_dims: Callable[..., np.ndarray]
     root: Callable[..., _Tree]
     check_point: Callable[..., Optional[dict]]
@@ -394,6 +395,14 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
         assert tree is not None  # parts holds the (non-empty) children of the failing boxes
 
 
+def _refine(self, sub, faces=False):
+    """Children of leaves that failed their arb confirmation: each bisected along its widest coordinate."""
+    dim = np.argmax((sub.hi - sub.lo) / self.h, axis=1)
+    lo2, hi2 = _split(sub.lo, sub.hi, dim)
+    near = np.zeros(len(lo2), bool) if faces else self.is_near(lo2, hi2)
+    return _Tree(lo2, hi2, np.concatenate([sub.depth, sub.depth]) + 1, self.enclose(lo2, hi2, near))
+
+
 def _split_dims(self, fail, alpha, faces):
     w = (fail.hi - fail.lo) / self.h
     free = w > 0
@@ -453,6 +462,7 @@ def _check_point(self, z, alpha, level, faces, prec=128):
 
 
 BoxProver.grow = _grow
+BoxProver.refine = _refine
 BoxProver._split_dims = _split_dims
 BoxProver.root = _root
 BoxProver.check_point = _check_point

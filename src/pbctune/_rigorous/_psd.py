@@ -20,7 +20,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["eig_lower_interval", "psd_interval", "eig_lower_arb", "psd_arb", "eig_upper_interval"]
+__all__ = [
+    "eig_lower_interval",
+    "psd_interval",
+    "eig_lower_arb",
+    "psd_arb",
+    "eig_upper_interval",
+    "psd_scaled",
+    "psd_scaled_arb",
+]
 
 
 def _perron_vector(R, iters=8):
@@ -151,3 +159,40 @@ def eig_lower_arb(A, s: float) -> bool:
 def psd_arb(A) -> bool:
     """Prove every symmetric matrix in the arb-ball matrix ``A`` positive definite (hence semidefinite)."""
     return eig_lower_arb(A, 0.0)
+
+
+def _pow2_scale(d):
+    """Powers of two ``s_i ~ |d_i|^(-1/2)`` (exact scalings in float and in arb); 1 where ``d_i`` is 0 or not finite."""
+    d = np.abs(np.asarray(d, float))
+    ok = np.isfinite(d) & (d > 0)
+    return np.where(ok, np.exp2(-np.round(0.5 * np.log2(np.where(ok, d, 1.0)))), 1.0)
+
+
+def psd_scaled(lo, hi, shift=0.0):
+    """Screen: every symmetric matrix of ``[lo, hi]`` minus ``shift I`` positive semidefinite, after Jacobi scaling.
+
+    ``M >= 0`` iff ``D M D >= 0`` for a positive diagonal ``D``; scaling by powers of two (the midpoint's diagonal)
+    makes the radius test of `eig_lower_interval` work on badly scaled matrices.
+    """
+    m = lo.shape[-1]
+    lo = lo - shift * np.eye(m)
+    hi = hi - shift * np.eye(m)
+    s = _pow2_scale(0.5 * (np.diagonal(lo, axis1=-2, axis2=-1) + np.diagonal(hi, axis1=-2, axis2=-1)))
+    D = s[..., :, None] * s[..., None, :]
+    return eig_lower_interval(lo * D, hi * D) >= 0
+
+
+def psd_scaled_arb(A, shift: float = 0.0) -> bool:
+    """`psd_scaled` proven in arb (the same power-of-two scaling, exact)."""
+    from flint import arb
+
+    A = np.asarray(A, dtype=object)
+    m = A.shape[0]
+    if shift:
+        A = A - arb(float(shift)) * np.eye(m, dtype=object)
+    from ._arb import arb_bounds
+
+    lo, hi = arb_bounds(np.diagonal(A))
+    s = _pow2_scale(0.5 * (lo + hi))
+    D = np.array([[arb(float(s[i] * s[j])) for j in range(m)] for i in range(m)], dtype=object)
+    return eig_lower_arb(A * D, 0.0)

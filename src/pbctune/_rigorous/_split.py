@@ -1,0 +1,502 @@
+r"""Branch and bound over the first half of the state only: boxes of ``q``, bounds on ``p`` (issue 10).
+
+Generic mathematics, no domain knowledge. The state is ``z = (e, p)``, ``e, p``
+in ``R^n``, with ``S``, ``Sd`` the JAX functions of a `BoxProver` (same
+assumptions: ``z = 0`` is an exact equilibrium and the minimum of ``S``), the
+box ``B0 = E0 x P0`` and the level ``c``. Only ``E0`` is partitioned; for a
+box ``B`` of ``e`` every statement holds for all ``p`` that ``S <= c`` allows.
+
+With ``V = Sd + 2 alpha S`` (the same forms hold for ``S``), Taylor's formula
+in ``p`` around ``p = 0`` with integral remainder gives, for ``e`` in ``B``
+and ``p`` in a box ``P`` containing 0,
+
+    V(e, p) = a(e) + b(e)^T p + p^T Q p,   a = V(e, 0),  b = grad_p V(e, 0),
+    Q = int_0^1 (1 - t) Hess_pp V(e, t p) dt  in  (1/2) [Hess_pp V](B x P).
+
+*p bounds.* If every matrix of ``[Hess_pp S](B x P0)`` is ``>= A`` (proven)
+with ``A`` positive definite, then ``S <= c`` implies
+``(1/2) p^T A p + b_S^T p <= c - S(e, 0)``, an ellipsoid, so
+``|p_i| <= |A^-1| |b_S| _i + sqrt((2 (c - S_lo) + |b_S|^2 / lambda_min(A)) (A^-1)_ii) =: P_i``.
+If the right side's radicand is negative, ``S > c`` on ``B x P0`` (*drop*). If
+``P_i < h_{p,i}`` for every ``i``, no point of ``{S <= c}`` over ``B`` lies on a
+``p`` face of ``B0``.
+
+*near* (``B`` close to 0): with ``H`` the hull of ``B`` and 0, ``a(e) = e^T Q_ee e``,
+``Q_ee`` in ``(1/2) [Hess_ee V](H x 0)``, and ``b(e) = G e``, ``G`` in
+``[d_e grad_p V](H x 0)``, hence ``V = z^T F z`` with
+``F in [[Q_ee, G^T/2], [G/2, Q]]``: ``-F`` positive semidefinite proves
+``V <= 0`` on ``B x P`` (no hole around the equilibrium), and ``lambda_min(F_S)``
+bounds ``S / |z|^2``.
+
+*far*: ``V = (1, p)^T [[a, b^T/2], [b/2, Q]] (1, p)`` with ``a``, ``b``
+enclosed on ``B`` (natural form intersected with the mean-value form):
+negative semidefinite proves ``V <= 0``; or the scalar bound
+``a + |b|^T P + max(lambda_max(Q), 0) |P|^2 < 0``. The envelope is
+``S - k1 (|e|_max^2 + |p|^2) >= 0`` in the same form.
+
+*faces of E0*: a face box (``e_j = +-h_j``) must be dropped.
+
+The screen runs on float bounds of numpy intervals (`IntervalBackend`);
+`SplitProver.confirm` re-proves every leaf in arb ball arithmetic, which alone decides.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from ._arb import arb_precision
+from ._interval import IntervalBackend
+from ._jaxpr import evaluate
+from ._psd import eig_upper_interval, psd_scaled
+from ._split_arb import LAM_SHARE, _lower_matrix, _mask_value, confirm_chunk
+
+__all__ = ["SplitProver"]
+
+#: boxes this close to 0 (inf-norm, in units of h) also get the near test, whatever their width
+NEAR_REACH = 0.25
+
+#: multiples of ``|Hess_pp V| / |Hess_pp S|`` tried as the S-procedure's multiplier in the far test
+TAU_GRID = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+
+#: relative room left between the screen's p bounds and the bound arb must prove below them
+P_ROOM = 1e-4
+
+
+def _bounds(bk, v):
+    lo, hi = bk.bounds(v)
+    return np.asarray(lo, float), np.asarray(hi, float)
+
+
+def _neg(lo, hi):
+    return -hi, -lo
+
+
+def _comb(a, b, s):
+    """Float bounds of ``a + s b`` for intervals ``a = (lo, hi)``, ``b``, and ``s >= 0`` (screen only)."""
+    return a[0] + s * b[0], a[1] + s * b[1]
+
+
+def _absmax(lo, hi):
+    return np.maximum(np.abs(lo), np.abs(hi))
+
+
+def _intersect(a, b):
+    return np.maximum(a[0], b[0]), np.minimum(a[1], b[1])
+
+
+class SplitProver:
+    """Branch and bound over ``e`` (the first ``n`` coordinates) with ``p`` bounded by ``S <= c``.
+
+    Parameters
+    ----------
+    base : BoxProver
+        Its compiled jaxprs ``J0, J1, J2`` (values, gradients, Hessians of ``S``, ``Sd``), float
+        evaluation and point checks are used; its box has ``2 n`` coordinates.
+    n : int
+        Number of coordinates branched (the first ``n``).
+    level : float
+        ``c``: the p bounds depend on it.
+    """
+
+    def __init__(self, base, n: int, level: float, near_factor: float = 4.0):
+        self.base = base
+        self.n = int(n)
+        self.level = float(level)
+        self.theta = base.theta
+        self.h = base.h  # the full box (2 n): used by the sampled falsifier and the point checks
+        self.d = base.d
+        self.hq, self.hp = base.h[: self.n], base.h[self.n :]
+        self.hess0 = base.hess0
+        self.near_factor = float(near_factor)
+        self.levels = 3 if self.n == 1 else 2  # bisections of each failing box per round
+        self.point = base.point
+        self.check_point = base.check_point
+
+    # ------------------------------------------------------------ enclosures (any backend; float bounds out)
+    def _eval(self, J, lo, hi, bk_cls):
+        bk = bk_cls(len(lo))
+        outs = evaluate(J, bk, [bk.from_bounds(lo, hi), bk.exact(self.theta)])
+        return [_bounds(bk, v) for v in outs], np.asarray(bk.invalid)
+
+    def is_near(self, lo, hi):
+        w = np.max((hi - lo) / self.hq, axis=1)
+        dist = np.max(np.maximum(0.0, np.maximum(lo, -hi)) / self.hq, axis=1)
+        return dist <= np.maximum(self.near_factor * w, NEAR_REACH)
+
+    def _full(self, elo, ehi, plo, phi):
+        return np.hstack([elo, plo]), np.hstack([ehi, phi])
+
+    def _faces_setup(self, K, fj, fs):
+        """``p_hat`` (the p of each box's base point), ``free`` (the p coordinates not fixed by a face)."""
+        n = self.n
+        p_hat = np.zeros((K, n))
+        free = np.ones((K, n), bool)
+        if fj is not None:
+            k = np.nonzero(fj >= n)[0]
+            i = fj[k] - n
+            p_hat[k, i] = fs[k] * self.hp[i]
+            free[k, i] = False
+        return p_hat, free
+
+    def enclose(self, lo, hi, fj=None, fs=None, *, bk_cls=IntervalBackend, P=None) -> dict:
+        """Enclosures of the forms on boxes ``[lo, hi]`` (K, n) of ``e`` (float bounds; the screen's data).
+
+        ``fj``, ``fs`` (K,): for boxes of faces of ``B0``, the fixed coordinate (``0..2n-1``) and its sign;
+        a ``p`` face fixes ``p_{fj-n} = fs h``. ``P`` (K, n), if given, replaces the p bounds derived here.
+        """
+        n, K = self.n, len(lo)
+        faces = fj is not None
+        m = 0.5 * (lo + hi)
+        r = np.nextafter(np.maximum(hi - m, m - lo), np.inf)
+        near = np.zeros(K, bool) if faces else self.is_near(lo, hi)
+        hp = np.broadcast_to(self.hp, (K, n))
+        p_hat, free = self._faces_setup(K, fj, fs)
+        Ulo, Uhi = np.where(free, -hp, p_hat), np.where(free, hp, p_hat)
+        P2 = np.vstack([p_hat, p_hat])
+        (S, Sd), bad0 = self._eval(self.base.J0, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls)
+        (gS, gSd), bad1 = self._eval(self.base.J1, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls)
+        # Hessians on: the box (p = p_hat), the box x P0 (or the face's p), and, for boxes near 0, the hull with 0
+        ni = np.nonzero(near)[0]
+        L2, H2 = self._full(
+            np.vstack([lo, lo, np.minimum(lo[ni], 0.0)]),
+            np.vstack([hi, hi, np.maximum(hi[ni], 0.0)]),
+            np.vstack([p_hat, Ulo, p_hat[ni]]),
+            np.vstack([p_hat, Uhi, p_hat[ni]]),
+        )
+        (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls)
+        bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K]
+        bad_hull = np.zeros(K, bool)
+        bad_hull[ni] = bad2[2 * K :]
+
+        def sl(v, *ix):
+            return v[0][ix], v[1][ix]
+
+        box, mid, e_rows, reg = slice(0, K), slice(K, 2 * K), slice(0, K), slice(K, 2 * K)
+        E: dict = {"m": m, "r": r, "near": near, "bad": bad, "bad_hull": bad_hull}
+        if faces:
+            E["fj"], E["fs"] = fj, fs
+
+        def value(v, g):  # natural form on the box intersected with the mean-value form
+            nat = sl(v, box)
+            c = sl(v, mid)
+            dv = np.sum(_absmax(*sl(g, box, slice(0, n))) * r, axis=1)
+            return _intersect(nat, (c[0] - dv, c[1] + dv))
+
+        def pgrad(g, Hm):  # grad_p at p_hat: natural form intersected with the mean-value form (Hessian on e's rows)
+            nat = sl(g, box, slice(n, 2 * n))
+            c = sl(g, mid, slice(n, 2 * n))
+            Hpe = sl(Hm, e_rows, slice(n, 2 * n), slice(0, n))
+            dv = np.einsum("kij,kj->ki", _absmax(*Hpe), r)
+            out = _intersect(nat, (c[0] - dv, c[1] + dv))
+            return np.where(free, out[0], 0.0), np.where(free, out[1], 0.0)
+
+        E["s0"], E["sd0"] = value(S, gS), value(Sd, gSd)
+        E["bS"], E["bSd"] = pgrad(gS, HS), pgrad(gSd, HSd)
+        for key, Hm in (("HS", HS), ("HSd", HSd)):  # the near test's blocks, on the hull (NaN where not near)
+            for part, ix in (("_ee", (slice(0, n), slice(0, n))), ("_pe", (slice(n, 2 * n), slice(0, n)))):
+                lo_, hi_ = np.full((K, n, n), np.nan), np.full((K, n, n), np.nan)
+                lo_[ni], hi_[ni] = Hm[0][(slice(2 * K, None),) + ix], Hm[1][(slice(2 * K, None),) + ix]
+                E[key + part] = (lo_, hi_)
+        A, lam = _lower_matrix(*_mask_free(sl(HS, reg, slice(n, 2 * n), slice(n, 2 * n)), free))
+        beta2 = np.sum(_absmax(*E["bS"]) ** 2, axis=1)
+        ok_A = np.isfinite(lam) & (lam > 0)
+        lam_s = np.where(ok_A, LAM_SHARE * lam, 1.0)  # the share arb proves
+        radic = 2 * (self.level - E["s0"][0]) + beta2 / lam_s
+        drop = ok_A & (_box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, hp) > self.level) & ~bad
+        E["drop"] = drop
+        E["lamA"] = lam
+        if faces:
+            return E
+        if P is None:
+            Ainv = np.linalg.inv(np.where(ok_A[:, None, None], A, np.eye(n)))
+            Pb = np.einsum("kij,kj->ki", np.abs(Ainv), _absmax(*E["bS"]))
+            Pb = Pb + np.sqrt(np.maximum(radic, 0.0)[:, None] * np.diagonal(Ainv, axis1=1, axis2=2).clip(0))
+            P = np.minimum(Pb * (1 + P_ROOM) + 1e-300, hp)
+            P = np.where((ok_A & ~drop)[:, None], P, hp)
+        E["P"] = P
+        E["tau"] = np.full(K, np.nan)  # the far test's S-procedure multiplier, set by each screen
+        E["e2max"] = np.sum(np.maximum(lo**2, hi**2), axis=1)
+        # Hessians in p on B x [-P, P] (not needed for dropped boxes)
+        need = np.nonzero(~drop & ~bad)[0]
+        CS = (np.full((K, n, n), np.nan), np.full((K, n, n), np.nan))
+        CSd = (np.full((K, n, n), np.nan), np.full((K, n, n), np.nan))
+        if len(need):
+            Lp, Hp = self._full(lo[need], hi[need], -P[need], P[need])
+            (HSp, HSdp), badp = self._eval(self.base.J2, Lp, Hp, bk_cls)
+            for dst, src in ((CS, HSp), (CSd, HSdp)):
+                dst[0][need], dst[1][need] = src[0][:, n:, n:], src[1][:, n:, n:]
+            E["bad"][need] |= badp
+        E["CS"], E["CSd"] = CS, CSd
+        return E
+
+    # ------------------------------------------------------------ tests (float screen of the enclosures)
+    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False) -> dict:
+        """Which boxes each test settles; ``kinds`` per box in {"drop", "near", "far", ""} (the last: failed)."""
+        K, n = len(E["m"]), self.n
+        a2 = 2.0 * alpha
+        drop = E["drop"]
+        if faces:
+            return {"ok": drop, "kinds": np.where(drop, "drop", "")}
+        valid = ~E["bad"] & ~drop
+        CV = _comb(E["CSd"], E["CS"], a2)
+        near_ok = np.zeros(K, bool)
+        far_ok = np.zeros(K, bool)
+        near, idx = E["near"] & ~E["bad_hull"], np.nonzero(valid)[0]
+        ni, fi = idx[near[idx]], idx  # the far test on every box: it settles the near ones the hull test cannot
+        if len(ni):
+            Vee, Vpe = _comb(E["HSd_ee"], E["HS_ee"], a2), _comb(E["HSd_pe"], E["HS_pe"], a2)
+            F = _block(Vee, Vpe, CV, ni)
+            ok_v = psd_scaled(*_neg(*F))
+            FS = _block(E["HS_ee"], E["HS_pe"], E["CS"], ni)
+            ok_s = psd_scaled(*FS, shift=k1_floor)
+            near_ok[ni] = ok_v & ok_s
+        if len(fi):
+            a = _comb(E["sd0"], E["s0"], a2)
+            b = _comb(E["bSd"], E["bS"], a2)
+            M = _one_p(a, b, CV, fi)
+            # S-procedure: V + tau (c - S) <= 0 for all p in P implies V <= 0 where S <= c (tau >= 0)
+            Mc = _neg(*_one_p((E["s0"][0] - self.level, E["s0"][1] - self.level), E["bS"], E["CS"], fi))
+            nv = np.linalg.norm(0.5 * (CV[0][fi] + CV[1][fi]), axis=(1, 2))
+            ns = np.linalg.norm(0.5 * (E["CS"][0][fi] + E["CS"][1][fi]), axis=(1, 2))
+            scale = np.where(np.isfinite(nv / ns) & (ns > 0), nv / np.where(ns > 0, ns, 1.0), 0.0)
+            tau = np.full(len(fi), np.nan)
+            for f in TAU_GRID:
+                t_ = f * scale
+                todo = np.isnan(tau)
+                if not np.any(todo):
+                    break
+                ok_t = psd_scaled(*_neg(M[0] + t_[:, None, None] * Mc[0], M[1] + t_[:, None, None] * Mc[1]))
+                tau = np.where(todo & ok_t, t_, tau)
+            E["tau"][fi] = tau
+            ok_v = ~np.isnan(tau)
+            P = E["P"][fi]
+            lmax = eig_upper_interval(0.5 * CV[0][fi], 0.5 * CV[1][fi])
+            scal = a[1][fi] + np.sum(_absmax(b[0][fi], b[1][fi]) * P, axis=1) + np.maximum(lmax, 0) * np.sum(P**2, 1)
+            ok_v = ok_v | (scal < 0)
+            s0 = (E["s0"][0] - k1_floor * E["e2max"], E["s0"][1])
+            CSk = (E["CS"][0] - 2 * k1_floor * np.eye(n), E["CS"][1] - 2 * k1_floor * np.eye(n))
+            MS = _one_p(s0, E["bS"], CSk, fi)
+            ok_s = psd_scaled(*MS)
+            far_ok[fi] = ok_v & ok_s
+        ok = drop | near_ok | far_ok
+        far_ok &= ~near_ok
+        kinds = np.where(drop, "drop", np.where(near_ok, "near", np.where(far_ok, "far", "")))
+        return {"ok": ok, "kinds": kinds}
+
+    # ------------------------------------------------------------ the partition
+    def root(self, faces: bool):
+        """The initial partition of ``E0`` (one box), or the ``4 n`` faces of ``B0`` (q faces, then p faces)."""
+        h, n = self.hq, self.n
+        if not faces:
+            lo, hi = -h[None].copy(), h[None].copy()
+            return _STree(lo, hi, np.zeros(1, int), self.enclose(lo, hi), False)
+        lo = np.repeat(-h[None], 4 * n, axis=0)
+        hi = np.repeat(h[None], 4 * n, axis=0)
+        fj = np.repeat(np.arange(2 * n), 2)
+        fs = np.tile([-1.0, 1.0], 2 * n)
+        for j in range(n):
+            lo[2 * j, j] = hi[2 * j, j] = -h[j]
+            lo[2 * j + 1, j] = hi[2 * j + 1, j] = h[j]
+        return _STree(lo, hi, np.zeros(len(lo), int), self.enclose(lo, hi, fj, fs), True)
+
+    def split(self, tree: "_STree", levels: int = 1) -> "_STree":
+        """Bisect every box of ``tree`` ``levels`` times, each along its widest coordinate (in units of ``h``).
+
+        Only the ``2^levels`` children of each box are enclosed: an interpreter pass costs about the same
+        for one box as for thousands, so fewer, wider rounds are cheaper.
+        """
+        lo2, hi2, d2 = tree.lo, tree.hi, tree.depth
+        parent = np.arange(len(lo2))
+        for _ in range(levels):
+            w = (hi2 - lo2) / self.hq
+            if np.any(np.max(w, axis=1) <= 0):
+                raise _Unsplittable()
+            dim = np.argmax(w, axis=1)
+            K = len(lo2)
+            mid = 0.5 * (lo2[np.arange(K), dim] + hi2[np.arange(K), dim])
+            lo2, hi2 = np.vstack([lo2, lo2]), np.vstack([hi2, hi2])
+            hi2[np.arange(K), dim] = mid
+            lo2[K + np.arange(K), dim] = mid
+            d2 = np.concatenate([d2, d2]) + 1
+            parent = np.concatenate([parent, parent])
+        parts = []
+        for s in range(0, len(lo2), 4096):
+            sl = slice(s, s + 4096)
+            if tree.faces:
+                fj = tree.E["fj"][parent][sl]
+                fs = tree.E["fs"][parent][sl]
+                E = self.enclose(lo2[sl], hi2[sl], fj, fs)
+            else:
+                E = self.enclose(lo2[sl], hi2[sl])
+            parts.append(_STree(lo2[sl], hi2[sl], d2[sl], E, tree.faces))
+        out = _STree.join(parts, tree.faces)
+        assert out is not None
+        return out
+
+    def _candidates(self, tree, bad):
+        """States to check as witnesses: each failing box's centre with ``p = 0`` and with the model's worst ``p``."""
+        E = tree.E
+        m = E["m"][bad]
+        if tree.faces:  # on the face: p_hat, and p_hat moved to the minimum of S's model in the free coordinates
+            p_hat, free = self._faces_setup(len(bad), E["fj"][bad], E["fs"][bad])
+            bS = 0.5 * (E["bS"][0][bad] + E["bS"][1][bad])
+            lam = np.where(E["lamA"][bad] > 0, E["lamA"][bad], 1.0)[:, None]
+            return np.vstack([np.hstack([m, p_hat]), np.hstack([m, np.where(free, p_hat - bS / lam, p_hat)])])
+        P = E["P"][bad]
+        b = 0.5 * (E["bSd"][0][bad] + E["bSd"][1][bad])
+        pts = [np.hstack([m, np.zeros_like(m)])]
+        for sgn in (1.0, -1.0):
+            pts.append(np.hstack([m, sgn * np.sign(b) * P]))
+        return np.vstack(pts)
+
+    def grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None, chunk=4096):
+        """Split failing boxes until all pass (``"proven"``), a witness is confirmed, or the budget ends.
+
+        Same contract as `BoxProver.grow`: ``(status, tree, kinds, witness, boxes_examined)``.
+        """
+        examined = 0
+        while True:
+            sc = self.screen(tree.E, alpha, k1_floor, faces)
+            if np.all(sc["ok"]):
+                return "proven", tree, sc["kinds"], None, examined
+            bad = np.nonzero(~sc["ok"])[0]
+            if witness_fn is not None:
+                Z = self._candidates(tree, bad[:64])
+                Z = np.clip(Z, -self.h, self.h)
+                S_m, Sd_m = (np.asarray(a) for a in self.point(Z, self.theta))
+                cand = (S_m <= level) if faces else ((S_m <= level) & (Sd_m + 2 * alpha * S_m > 0))
+                if faces:
+                    cand &= np.any(np.abs(Z) == self.h, axis=1)
+                if np.any(cand):
+                    w = witness_fn(Z[cand][:8])
+                    if w is not None:
+                        return "refuted", tree, None, w, examined
+            if time.perf_counter() > deadline or len(tree.lo) + len(bad) > max_boxes:
+                return "inconclusive", tree, None, None, examined
+            keep = tree.take(np.nonzero(sc["ok"])[0])
+            try:
+                child = self.split(tree.take(bad), self.levels)
+            except _Unsplittable:  # a point (a face of a 1-dof system) fails its test: nothing left to refine
+                return "inconclusive", tree, None, None, examined
+            examined += len(child.lo)
+            joined = _STree.join([keep, child], faces)
+            assert joined is not None
+            tree = joined
+
+    def refine(self, tree, faces=None):  # ``faces``: carried by the tree
+        """Children of leaves that failed their arb confirmation (the same bisection)."""
+        return self.split(tree)
+
+    # ------------------------------------------------------------ arb confirmation
+    def confirm(self, tree, kinds, alpha, level, k1_floor, *, prec=64, chunk=128, deadline=np.inf) -> dict:
+        """Re-prove every leaf in arb with its screen's kind and p bounds; same contract as `BoxProver.confirm`."""
+        from flint import arb
+
+        K = len(tree.lo)
+        ok = np.zeros(K, bool)
+        k1s: list = []
+        k2s: list = []
+        with arb_precision(prec):
+            A2, C = arb(2) * arb(float(alpha)), arb(float(level))
+            for s in range(0, K, chunk):
+                if time.perf_counter() > deadline:
+                    break
+                idx = np.arange(s, min(K, s + chunk))
+                res = self._confirm_chunk(tree, idx, kinds[idx], A2, C, k1_floor)
+                ok[idx] = res[0]
+                k1s += res[1]
+                k2s += res[2]
+                # ball arithmetic is wider than the screen's endpoints on wide hulls: near leaves it fails get the far test
+                retry = idx[~res[0] & (kinds[idx] == "near")]
+                if len(retry):
+                    res = self._confirm_chunk(tree, retry, np.full(len(retry), "far"), A2, C, k1_floor)
+                    ok[retry] = res[0]
+                    k1s += res[1]
+                    k2s += res[2]
+        return {"ok": ok, "k1": float(min(k1s)) if k1s else float("inf"), "k2": float(max(k2s)) if k2s else 0.0}
+
+    def _confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor):
+        return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor)
+
+
+def _box_lower(s0_lo, babs, lam, h):
+    """Lower bound of ``s0 + b^T p + (1/2) lam |p|^2`` over ``|p_i| <= h_i``, ``|b_i| <= babs_i`` (float)."""
+    inner = babs <= lam[:, None] * h
+    g = np.where(inner, -(babs**2) / (2 * lam[:, None]), 0.5 * lam[:, None] * h**2 - babs * h)
+    return s0_lo + np.sum(g, axis=1)
+
+
+class _Unsplittable(Exception):
+    """A failing box has no width left to bisect."""
+
+
+def _mask_free(M, free):
+    """Bounds of the p-p Hessian with the fixed coordinates' rows and columns replaced by the identity's."""
+    keep = free[:, :, None] & free[:, None, :]
+    eye = np.eye(free.shape[1])[None] * _mask_value(M[1], free)[:, None, None]
+    return np.where(keep, M[0], eye), np.where(keep, M[1], eye)
+
+
+def _block(Vee, Vpe, Vpp, idx):
+    """Interval bounds of ``[[Vee/2, Vpe^T/2], [Vpe/2, Vpp/2]]`` for the boxes ``idx``."""
+    out = []
+    for k in range(2):
+        ee, pe, pp = Vee[k][idx], Vpe[k][idx], Vpp[k][idx]
+        top = np.concatenate([ee, np.swapaxes(pe, 1, 2)], axis=2)
+        bot = np.concatenate([pe, pp], axis=2)
+        out.append(0.5 * np.concatenate([top, bot], axis=1))
+    return out[0], out[1]
+
+
+def _one_p(a, b, Cpp, idx):
+    """Interval bounds of ``[[a, b^T/2], [b/2, Cpp/2]]`` for the boxes ``idx``."""
+    out = []
+    for k in range(2):
+        K = len(idx)
+        n = Cpp[k].shape[-1]
+        M = np.empty((K, n + 1, n + 1))
+        M[:, 0, 0] = a[k][idx]
+        M[:, 0, 1:] = M[:, 1:, 0] = 0.5 * b[k][idx]
+        M[:, 1:, 1:] = 0.5 * Cpp[k][idx]
+        out.append(M)
+    return out[0], out[1]
+
+
+class _STree:
+    """Leaves of a partition of ``E0`` (or of its faces) with their cached enclosures."""
+
+    def __init__(self, lo, hi, depth, E, faces: bool):
+        self.lo, self.hi, self.depth, self.E, self.faces = lo, hi, depth, E, faces
+
+    def take(self, idx):
+        return _STree(self.lo[idx], self.hi[idx], self.depth[idx], _take(self.E, idx), self.faces)
+
+    @staticmethod
+    def join(trees, faces) -> Optional["_STree"]:
+        trees = [t for t in trees if len(t.lo)]
+        if not trees:
+            return None
+        return _STree(
+            np.vstack([t.lo for t in trees]),
+            np.vstack([t.hi for t in trees]),
+            np.concatenate([t.depth for t in trees]),
+            _join([t.E for t in trees]),
+            faces,
+        )
+
+
+def _take(E, idx):
+    return {k: (tuple(a[idx] for a in v) if isinstance(v, tuple) else v[idx]) for k, v in E.items()}
+
+
+def _join(Es):
+    out = {}
+    for k, v in Es[0].items():
+        if isinstance(v, tuple):
+            out[k] = tuple(np.concatenate([E[k][i] for E in Es]) for i in range(len(v)))
+        else:
+            out[k] = np.concatenate([E[k] for E in Es])
+    return out

@@ -1,0 +1,323 @@
+"""Arb re-proof of the leaves of `SplitProver` (issue 10): each leaf's screen test, redone in ball arithmetic.
+
+The float screen only proposes; this module decides. For a leaf it proves in arb: the p bounds
+(``A <= Hess_pp S`` with ``A`` positive definite, then the ellipsoid bound), and the leaf's own test (drop,
+near or far, see `pbctune._rigorous._split`), every matrix test by a Cholesky factorization with certainly
+positive pivots after an exact power-of-two scaling.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from ._arb import ArbBackend, arb_bounds
+from ._bnb import _prove_lower
+from ._jaxpr import evaluate
+from ._psd import eig_lower_arb, psd_scaled_arb
+
+__all__ = ["confirm_chunk", "LAM_SHARE"]
+
+#: share of the float ``lambda_min(A)`` that arb is asked to prove (the p bounds use the same)
+LAM_SHARE = 0.999
+
+
+def _sym(lo, hi):
+    lo2 = np.maximum(lo, np.swapaxes(lo, -1, -2))
+    hi2 = np.minimum(hi, np.swapaxes(hi, -1, -2))
+    return lo2, hi2
+
+
+def _lower_matrix(lo, hi):
+    """A float symmetric ``A`` (K, m, m) and ``lam`` with every matrix of ``[lo, hi]`` ``>= A`` and ``lambda_min(A) ~ lam``.
+
+    ``A = C - s I``, ``C`` the midpoint and ``s`` slightly above the spectral radius bound of the radius matrix.
+    """
+    lo, hi = _sym(lo, hi)
+    fin = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-1, -2))
+    lo = np.where(fin[..., None, None], lo, 0.0)
+    hi = np.where(fin[..., None, None], hi, 0.0)
+    C = 0.5 * (lo + hi)
+    C = 0.5 * (C + np.swapaxes(C, -1, -2))
+    R = np.maximum(hi - C, C - lo)
+    x = np.ones(R.shape[:-1])
+    for _ in range(8):
+        y = np.einsum("...ij,...j->...i", R, x)
+        mx = y.max(axis=-1, keepdims=True)
+        x = np.maximum(np.where(mx > 0, y / np.where(mx > 0, mx, 1.0), 1.0), 1e-3)
+    rho = np.max(np.einsum("...ij,...j->...i", R, x) / x, axis=-1)
+    scale = np.abs(C).max(axis=(-1, -2))
+    s = 1.001 * rho + 1e-12 * scale + 1e-300
+    m = C.shape[-1]
+    A = C - s[..., None, None] * np.eye(m)
+    lam = np.linalg.eigvalsh(A)[..., 0] if m else np.zeros(len(A))
+    return A, np.where(fin, lam, -np.inf)
+
+
+def _mask_value(hi, free):
+    """The diagonal put on fixed coordinates: the sum of the free diagonal's upper bounds (at least 1)."""
+    d = np.where(free, np.abs(np.diagonal(hi, axis1=1, axis2=2)), 0.0)
+    return np.maximum(np.nan_to_num(d.sum(axis=1), nan=1.0, posinf=1.0), 1.0)
+
+
+def _meet(a, b):
+    """The intersection of two arb enclosures of one number (None if they do not overlap: an invalid box)."""
+    if not (a.is_finite() and b.is_finite()):
+        return a if a.is_finite() else (b if b.is_finite() else None)
+    if not a.overlaps(b):
+        return None
+    return a.intersection(b)
+
+
+def _mat(H, row, i0, j0, n):
+    return np.array([[H[row, i0 + i, j0 + j] for j in range(n)] for i in range(n)], dtype=object)
+
+
+def _block_arb(Vee, Vpe, Vpp, half):
+    top = np.hstack([half * Vee, half * Vpe.T])
+    bot = np.hstack([half * Vpe, half * Vpp])
+    return np.vstack([top, bot])
+
+
+def _one_p_arb(a, b, Cpp, half):
+    n = len(b)
+    M = np.empty((n + 1, n + 1), dtype=object)
+    M[0, 0] = a
+    for i in range(n):
+        M[0, i + 1] = M[i + 1, 0] = half * b[i]
+        for j in range(n):
+            M[i + 1, j + 1] = half * Cpp[i, j]
+    return M
+
+
+def _box_lower_arb(s0, babs, lam, h):
+    """`_box_lower` in arb: the edge value only where ``|b_i| > lam h_i`` is certain (else the global minimum)."""
+    from flint import arb
+
+    out = s0
+    for i, b in enumerate(babs):
+        hi_ = arb(float(h[i]))
+        if bool(b > lam * hi_):
+            out = out + arb(0.5) * lam * hi_ * hi_ - b * hi_
+        else:
+            out = out - b * b / (arb(2) * lam)
+    return out
+
+
+def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
+    """Re-prove the leaves ``idx`` of ``tree`` in arb: ``(ok, k1s, k2s)``."""
+    from flint import arb
+
+    n = pr.n
+    lo, hi = tree.lo[idx], tree.hi[idx]
+    K = len(idx)
+    faces = tree.faces
+    hp = np.broadcast_to(pr.hp, (K, n))
+    if faces:
+        p_hat, free = pr._faces_setup(K, tree.E["fj"][idx], tree.E["fs"][idx])
+        P = hp
+    else:
+        p_hat, free = pr._faces_setup(K, None, None)
+        P = tree.E["P"][idx]
+    Ulo, Uhi = np.where(free, -hp, p_hat), np.where(free, hp, p_hat)
+    near = kinds == "near"
+    m = 0.5 * (lo + hi)
+    r = np.nextafter(np.maximum(hi - m, m - lo), np.inf)
+    elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
+    ehi = np.where(near[:, None], np.maximum(hi, 0.0), hi)
+
+    def ev(J, L, H):
+        bk = ArbBackend(len(L))
+        outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)])
+        return outs, bk.invalid
+
+    Z2 = np.vstack([p_hat, p_hat])
+    (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
+    (gS, gSd), b1 = ev(pr.base.J1, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
+    if faces:  # no decrease test on faces: the Hessians on B x [-P, P] are not needed
+        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, Ulo])])
+        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, Uhi])])
+    else:
+        L2 = np.hstack([np.vstack([elo, lo, lo]), np.vstack([p_hat, Ulo, -P])])
+        H2 = np.hstack([np.vstack([ehi, hi, hi]), np.vstack([p_hat, Uhi, P])])
+    (HS, HSd), b2 = ev(pr.base.J2, L2, H2)
+    bad = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2.reshape(-1, K).any(axis=0)
+    ok = np.zeros(K, bool)
+    k1s, k2s = [], []
+    half = arb(0.5)
+    D = SimpleNamespace(
+        S=S,
+        Sd=Sd,
+        gS=gS,
+        gSd=gSd,
+        HS=HS,
+        HSd=HSd,
+        r=r,
+        lo=lo,
+        hi=hi,
+        P=P,
+        hp=hp,
+        free=free,
+        K=K,
+        n=n,
+        faces=faces,
+        half=half,
+        tau=None if faces else tree.E.get("tau"),
+        idx=idx,
+    )
+    for t in range(K):
+        if bad[t]:
+            continue
+        res = _leaf(D, t, kinds[t], A2, C, k1_floor)
+        if res is None:
+            continue
+        ok[t] = res[0]
+        if res[1] is not None:
+            k1s.append(res[1])
+            k2s.append(res[2])
+    return ok, k1s, k2s
+
+
+def _leaf(D, t, kind, A2, C, k1_floor):
+    """One leaf's test in arb: ``(ok, k1, k2)`` (k1, k2 None for dropped leaves), or None if not proven."""
+    from flint import arb, arb_mat
+
+    S, Sd, gS, gSd, HS, HSd, r, P, hp, free, K, n, faces = (
+        D.S,
+        D.Sd,
+        D.gS,
+        D.gSd,
+        D.HS,
+        D.HSd,
+        D.r,
+        D.P,
+        D.hp,
+        D.free,
+        D.K,
+        D.n,
+        D.faces,
+    )
+    R = [arb(0, float(x)) for x in r[t]]
+
+    def val(v, g):
+        mv = v[K + t] + sum((g[t, j] * R[j] for j in range(n)), arb(0))
+        return _meet(v[t], mv)
+
+    def pg(g, H) -> list:
+        out = []
+        for i in range(n):
+            if not free[t, i]:
+                out.append(arb(0))
+                continue
+            mv = g[K + t, n + i] + sum((H[t, n + i, j] * R[j] for j in range(n)), arb(0))
+            out.append(_meet(g[t, n + i], mv))
+        return out
+
+    s0, sd0 = val(S, gS), val(Sd, gSd)
+    bS, bSd = pg(gS, HS), pg(gSd, HSd)
+    if any(x is None for x in [s0, sd0, *bS, *bSd]):
+        return None
+    assert s0 is not None and sd0 is not None  # (narrowing for the type checker)
+    babs = [arb(abs(x).upper()) for x in bS]
+    beta2 = sum((x * x for x in babs), arb(0))
+    # A <= every Hess_pp S on B x P0, A positive definite
+    dg = arb_bounds(np.array([HS[K + t, n + i, n + i] for i in range(n)], dtype=object))[1]
+    mv_ = float(_mask_value(np.diag(dg)[None], free[t][None])[0]) if not free[t].all() else 1.0
+    CSreg = np.array(
+        [
+            [HS[K + t, n + i, n + j] if free[t, i] and free[t, j] else arb(mv_ * (i == j)) for j in range(n)]
+            for i in range(n)
+        ],
+        dtype=object,
+    )
+    Af, lamf = _lower_matrix(*(x[None] for x in arb_bounds(CSreg)))
+    Af, lamf = Af[0], float(lamf[0])
+    if not (np.isfinite(lamf) and lamf > 0):
+        return None
+    lamA = LAM_SHARE * lamf
+    Aarb = np.array([[arb(float(Af[i, j])) for j in range(n)] for i in range(n)], dtype=object)
+    if not (eig_lower_arb(CSreg - Aarb, 0.0) and eig_lower_arb(Aarb, lamA)):
+        return None
+    radic = arb(2) * (C - s0) + beta2 / arb(lamA)
+    if kind == "drop" or faces:
+        return (bool(_box_lower_arb(s0, babs, arb(lamA), hp[t]) > C), None, None)
+    if not (radic.upper() >= 0):  # the p bound's ellipsoid is empty: no point of {S <= c} over B
+        return (bool(radic < 0), None, None)
+    Ainv = arb_mat([[float(Af[i, j]) for j in range(n)] for i in range(n)]).inv()
+    rq = arb(radic.upper())
+    p_ok = True
+    for i in range(n):
+        pb = sum((abs(Ainv[i, j]) * babs[j] for j in range(n)), arb(0)) + (rq * Ainv[i, i]).sqrt()
+        # a bound at the region's own (P = h_p) needs no proof
+        p_ok = p_ok and (float(P[t, i]) >= float(hp[t, i]) or bool(pb < arb(float(P[t, i]))))
+    if not p_ok:
+        return None
+    CS = _mat(HS, 2 * K + t, n, n, n)
+    CV = _mat(HSd, 2 * K + t, n, n, n) + A2 * CS
+    if kind == "near":
+        return _near_leaf(D, t, CS, CV, A2, k1_floor)
+    return _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor)
+
+
+def _near_leaf(D, t, CS, CV, A2, k1_floor):
+    """The near test (quadratic form in (e, p) on the hull with 0) and the envelope, in arb."""
+
+    HS, HSd, n, half = D.HS, D.HSd, D.n, D.half
+    Vee = _mat(HSd, t, 0, 0, n) + A2 * _mat(HS, t, 0, 0, n)
+    Vpe = _mat(HSd, t, n, 0, n) + A2 * _mat(HS, t, n, 0, n)
+    F = _block_arb(Vee, Vpe, CV, half)
+    if not psd_scaled_arb(-F):
+        return None
+    FS = _block_arb(_mat(HS, t, 0, 0, n), _mat(HS, t, n, 0, n), CS, half)
+    if not psd_scaled_arb(FS, k1_floor):
+        return None
+    s1, s2 = _prove_lower(FS), _prove_lower(-FS)  # S >= k1 |z|^2: the best k1 proven, at least the floor
+    if s2 is None:
+        return None
+    return (True, max(s1, float(k1_floor)) if s1 is not None else float(k1_floor), -s2)
+
+
+def _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor):
+    """The far test ((1, p) form with the S-procedure, or the scalar bound) and the envelope, in arb."""
+    from flint import arb
+
+    lo, hi, P, n, half = D.lo, D.hi, D.P, D.n, D.half
+    a = sd0 + A2 * s0
+    bV = [bSd[i] + A2 * bS[i] for i in range(n)]
+    tau = float(D.tau[D.idx[t]]) if D.tau is not None else float("nan")
+    far_v = False
+    if np.isfinite(tau):  # the screen's multiplier (exact float >= 0)
+        Mv = _one_p_arb(a, bV, CV, half) - arb(tau) * _one_p_arb(s0 - C, bS, CS, half)
+        far_v = psd_scaled_arb(-Mv)
+    if not far_v:
+        nu = _prove_lower(-(half * CV))
+        if nu is not None:
+            lmax = max(-nu, 0.0)
+            Pa = [arb(float(x)) for x in P[t]]
+            scal = a + sum((arb(abs(bV[i]).upper()) * Pa[i] for i in range(n)), arb(0))
+            scal = scal + arb(lmax) * sum((x * x for x in Pa), arb(0))
+            far_v = bool(scal < 0)
+    if not far_v:
+        return None
+    e2max = sum((arb(max(abs(float(lo[t, j])), abs(float(hi[t, j])))) ** 2 for j in range(n)), arb(0))
+    kf = arb(float(k1_floor))
+    MS = _one_p_arb(s0 - kf * e2max, bS, CS - arb(2) * kf * np.eye(n, dtype=object), half)
+    if not psd_scaled_arb(MS):
+        return None
+
+    nuS = _prove_lower(-(half * CS))
+    if nuS is None:
+        return None
+    nu = arb(max(-nuS, 1e-300))
+    e2min = sum(
+        (
+            arb(0) if lo[t, j] <= 0 <= hi[t, j] else arb(min(abs(float(lo[t, j])), abs(float(hi[t, j])))) ** 2
+            for j in range(n)
+        ),
+        arb(0),
+    )
+    if not (e2min > 0):
+        return None
+    k2 = ((s0 + beta2 / (arb(4) * nu)) / e2min).upper()
+    return (True, float(k1_floor), max(float(arb(k2).upper()), float((arb(2) * nu).upper())))

@@ -1,0 +1,151 @@
+"""The q-only prover (issue 10, `SplitProver`): proven claims survive a dense grid and a second arithmetic,
+false claims are refuted, and its p bounds and S-procedure hold on samples."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pbctune as pb
+from pbctune._certify._proof import _session, prove_claim, prove_rate
+from pbctune._rigorous import MpmathIVBackend
+from pbctune._rigorous._psd import _pow2_scale, psd_scaled, psd_scaled_arb
+from pbctune._rigorous._split import SplitProver, _box_lower
+
+#: the sharp certificate of the pendulum loop of issue 10 (default region), as in test_proof.py
+EPS, LEVEL, SHARP = 0.03501824303010746, 0.029053176077638597, 1.9885593234432575
+
+
+@pytest.fixture(scope="module")
+def pend():
+    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
+    fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
+    return cl, fam, pb.default_region(cl)
+
+
+def _S_Sdot(cl, fam, X_orig):
+    """S and Sdot from the package's own formulas (LyapunovFamily.terms, (8)), independent of the prover's."""
+    cf = fam.cf
+    th = np.array([EPS])
+
+    def one(xo):
+        H, C, Hd, Cd, _ = fam.terms(cf.to_canonical(xo))
+        return H + C @ th, Hd + Cd @ th
+
+    return (np.asarray(a) for a in jax.jit(jax.vmap(one))(jnp.asarray(X_orig)))
+
+
+def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
+    cl, fam, region = pend
+    alpha, level = 1.8, 0.029
+    pf = prove_claim(cl, (fam, [EPS]), region, alpha, level, budget_s=120, method="split")
+    assert pf.status == "proven", pf.to_dict()
+    assert "q-boxes" in pf.arithmetic and pf.k1 > 0 and pf.k2 >= pf.k1
+    h = region.half_widths(1)
+    g = np.linspace(-1, 1, 401)
+    Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
+    S, Sd = _S_Sdot(cl, fam, np.asarray(cl.x_star) + Z)
+    inside = S <= level
+    assert inside.sum() > 1000
+    assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
+    r2 = np.sum(Z**2, axis=1)
+    nz = inside & (r2 > 0)
+    assert np.all(S[nz] >= pf.k1 * r2[nz] * (1 - 1e-9)) and np.all(S[nz] <= pf.k2 * r2[nz] * (1 + 1e-9))
+    # every leaf re-screened from enclosures in a second arithmetic (mpmath iv), with the proof's p bounds
+    lo, hi, kinds = pf.leaves
+    sess = _session(cl, (fam, [EPS]), region, level, None, 10**6, 0, "split")
+    pr = sess.pr
+    assert isinstance(pr, SplitProver)
+    E = pr.enclose(lo, hi, bk_cls=MpmathIVBackend, P=sess_P(pr, lo, hi))
+    sc = pr.screen(E, alpha, sess.k1_floor)
+    assert np.all(sc["ok"]), (kinds[~sc["ok"]], lo[~sc["ok"]])
+
+
+def sess_P(pr: SplitProver, lo, hi):
+    """The p bounds the prover derives (numpy screen) for the leaves: the mpmath re-check uses the same."""
+    return pr.enclose(lo, hi)["P"]
+
+
+def test_split_p_bounds_contain_the_sublevel_set(pend):
+    """On random e-boxes, every sampled (e, p) with S <= c has |p_i| <= P_i, and dropped boxes hold no such point."""
+    cl, fam, region = pend
+    sess = _session(cl, (fam, [EPS]), region, LEVEL, None, 10**6, 0, "split")
+    pr = sess.pr
+    assert isinstance(pr, SplitProver)
+    rng = np.random.default_rng(3)
+    h = pr.h
+    c = rng.uniform(-1, 1, size=(40, 1)) * h[0]
+    w = rng.uniform(0.002, 0.05, size=(40, 1))
+    lo, hi = np.clip(c - w, -h[0], h[0]), np.clip(c + w, -h[0], h[0])
+    E = pr.enclose(lo, hi)
+    for k in range(len(lo)):
+        e = rng.uniform(lo[k], hi[k], size=(2000, 1))
+        p = rng.uniform(-h[1], h[1], size=(2000, 1))
+        Z = np.hstack([e, p])
+        S, _ = (np.asarray(a) for a in pr.point(Z, pr.theta))
+        inside = S <= LEVEL
+        if E["drop"][k]:
+            assert not np.any(inside)
+        else:
+            assert np.all(np.abs(p[inside, 0]) <= E["P"][k, 0])
+    assert E["drop"].any() and (~E["drop"]).any()
+
+
+def test_split_false_claims_are_refuted(pend):
+    cl, fam, region = pend
+    above = 1.01 * pb.local_rate(cl)
+    pf = prove_claim(cl, (fam, [EPS]), region, above, 0.029, budget_s=60, method="split")
+    assert pf.status == "refuted" and pf.witness is not None and pf.witness["V"] > 0
+    pf = prove_claim(cl, (fam, [EPS]), region, 1.0, 2 * LEVEL, budget_s=60, method="split")
+    assert pf.status == "refuted" and pf.witness is not None and pf.witness["part"].startswith("(a)")
+    pf = prove_claim(cl, (fam, [EPS]), region, SHARP, LEVEL, budget_s=60, method="split")
+    assert pf.status == "refuted"
+
+
+def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
+    cl, fam, region = pend
+    pf = prove_rate(
+        closed_loop=cl,
+        lyapunov=(fam, [EPS]),
+        region=region,
+        level=LEVEL * (1 - 1e-6),
+        alpha_max=SHARP,
+        budget_s=20,
+        method="split",
+    )
+    assert pf.status == "proven"
+    assert 0.85 * SHARP <= pf.proven_rate <= SHARP <= pb.local_rate(cl)
+
+
+def test_unknown_method_is_refused(pend):
+    cl, fam, region = pend
+    with pytest.raises(pb.PbcError, match="method must be one of"):
+        prove_claim(cl, (fam, [EPS]), region, 1.0, 0.029, method="p-only")
+
+
+def test_scaled_psd_tests_and_box_lower_bound():
+    """Jacobi scaling decides badly scaled matrices the plain radius test cannot; the bounds hold on samples."""
+    from flint import arb
+
+    C = np.array([[-333.0, 3290.0], [3290.0, -40100.0]])  # negative definite, condition ~ 1e4
+    R = np.array([[3.0, 20.0], [20.0, 120.0]])
+    lo, hi = (-C - R)[None], (-C + R)[None]
+    assert psd_scaled(lo, hi)[0]
+    A = np.array([[arb(float(a), float(r)) for a, r in zip(ra, rr)] for ra, rr in zip(-C, R)], dtype=object)
+    assert psd_scaled_arb(A)
+    # an indefinite matrix is never accepted
+    assert not psd_scaled(np.array([[[1.0, 2.0], [2.0, 1.0]]]), np.array([[[1.0, 2.0], [2.0, 1.0]]]))[0]
+    assert np.all(np.log2(_pow2_scale([3.0, 1e-8, 0.0])) % 1 == 0)
+    # the box lower bound of s0 + b^T p + lam |p|^2 / 2 over |p_i| <= h_i
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        n = 3
+        b = rng.normal(size=n)
+        lam = rng.uniform(0.1, 3)
+        hb = rng.uniform(0.1, 2, size=n)
+        p = rng.uniform(-1, 1, size=(4000, n)) * hb
+        vals = 0.2 + p @ b + 0.5 * lam * np.sum(p**2, axis=1)
+        bound = _box_lower(np.array([0.2]), np.abs(b)[None], np.array([lam]), hb[None])[0]
+        assert vals.min() >= bound - 1e-12
