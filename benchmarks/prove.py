@@ -40,8 +40,10 @@ def cases():
     out = {
         "pendulum": lambda: (pb.pid_pbc(m.pendulum(), kp=[1], ki=[10], q_star=[0.5]), None),
         "pelican": lambda: (pb.pid_pbc(m.pelican(), kp=[5, 5], ki=[50, 50], q_star=[0.6, -0.4]), None),
-        "iwp": lambda: (m.iwp_ida_pbc(m.inertia_wheel_pendulum()), None),
-        "ball_and_beam": lambda: (m.ball_and_beam_ida_pbc(m.ball_and_beam()), None),
+        # natural damping on every coordinate (pivot and wheel friction; ball and beam friction): without it the
+        # closed loop's D_d has rank m < n and no certificate exists (condition C3)
+        "iwp": lambda: (m.iwp_ida_pbc(m.inertia_wheel_pendulum(damping=[1e-3, 1e-3])), None),
+        "ball_and_beam": lambda: (m.ball_and_beam_ida_pbc(m.ball_and_beam(damping=[[0.2, 0.1], [0.1, 0.3]])), None),
     }
     for s, (kp, ki) in PERA_GAINS.items():
         out[f"pera_{s}"] = lambda kp=kp, ki=ki: (pb.pid_pbc(m.pera(), kp=kp, ki=ki, q_star=PERA_Q_STAR), None)

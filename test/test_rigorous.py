@@ -88,8 +88,8 @@ CASES = {
         lambda x: mp.sin(D("9.81") * x[0]) * mp.cos(x[1]) + mp.sin(x[2] + 3),
     ),
     "explog": (
-        lambda x: jnp.exp(x[0]) * jnp.log(2.0 + x[1]) + jnp.tanh(x[2]),
-        lambda x: mp.exp(x[0]) * mp.log(2 + x[1]) + mp.tanh(x[2]),
+        lambda x: jnp.exp(x[0]) * jnp.log(2.0 + x[1]) + jnp.tanh(x[2]) + jnp.arcsinh(3.0 * x[0] - x[1]),
+        lambda x: mp.exp(x[0]) * mp.log(2 + x[1]) + mp.tanh(x[2]) + mp.asinh(3 * x[0] - x[1]),
     ),
     "linalg": (
         lambda x: jnp.sum((jnp.outer(x, x) + jnp.eye(3) * 0.3) @ jnp.array([0.1, -0.2, 0.7])) + jnp.dot(x, x[::-1]),

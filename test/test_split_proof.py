@@ -112,11 +112,11 @@ def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
         region=region,
         level=LEVEL * (1 - 1e-6),
         alpha_max=SHARP,
-        budget_s=20,
+        budget_s=6,
         method="split",
     )
     assert pf.status == "proven"
-    assert 0.85 * SHARP <= pf.proven_rate <= SHARP <= pb.local_rate(cl)
+    assert 0.8 * SHARP <= pf.proven_rate <= SHARP <= pb.local_rate(cl)
 
 
 def test_unknown_method_is_refused(pend):

@@ -3,7 +3,7 @@
 A value is a numpy object array (leading axis: batch) of scalar enclosures:
 ``flint.arb`` balls (`ArbBackend`) or ``mpmath.iv.mpf`` intervals
 (`MpmathIVBackend`). Both libraries are rigorous for ``+ - * /``, ``sqrt`` and
-the elementary functions used here (``sin, cos, exp, log, tanh``), so this
+the elementary functions used here (``sin, cos, exp, log, tanh, asinh``), so this
 layer assumes nothing about the platform's floating point: it is the arithmetic
 that confirms every leaf a proof accepts.
 
@@ -98,6 +98,7 @@ class _ObjectBackend:
     _sin: Callable[[Any], Any]
     _cos: Callable[[Any], Any]
     _tanh: Callable[[Any], Any]
+    _asinh: Callable[[Any], Any]
     _abs: Callable[[Any], Any]
 
     def __init__(self, batch: int):
@@ -199,6 +200,9 @@ class _ObjectBackend:
 
     def tanh(self, a):
         return self._vec(self._tanh, a)
+
+    def asinh(self, a):
+        return self._vec(self._asinh, a)
 
     def abs(self, a):
         return self._vec(self._abs, a)
@@ -313,6 +317,9 @@ class ArbBackend(_ObjectBackend):
     def _tanh(self, x):
         return x.tanh()
 
+    def _asinh(self, x):
+        return x.asinh()
+
     def _abs(self, x):
         return abs(x)
 
@@ -395,6 +402,14 @@ class MpmathIVBackend(_ObjectBackend):
             return (e - 1) / (e + 1)
 
         return self._iv.mpf([t(self._lo(x)).a, t(self._hi(x)).b])
+
+    def _asinh(self, x):
+        # increasing: asinh(v) = log(v + sqrt(v^2 + 1)) at each endpoint, as a point interval
+        def s(v):
+            v = self._iv.mpf(v)
+            return self._iv.log(v + self._iv.sqrt(v * v + 1))
+
+        return self._iv.mpf([s(self._lo(x)).a, s(self._hi(x)).b])
 
     def _abs(self, x):
         return abs(x)

@@ -9,7 +9,7 @@ rounded to nearest; every result is moved one ulp outward with
 ``np.nextafter``, which makes it a rigorous bound (the *assumption* of this
 layer: numpy performs these operations as IEEE 754 double operations, without
 fast-math contractions). Sums over axes carry the a-priori error bound
-``gamma_k sum |x_i|`` of any summation order. ``sin, cos, exp, log, tanh`` come
+``gamma_k sum |x_i|`` of any summation order. ``sin, cos, exp, log, tanh, asinh`` come
 from the platform's libm, which is not correctly rounded: their results are
 widened by `LIBM_ULPS` ulps; that is *not* proven here, which is why every leaf
 a proof accepts is re-confirmed in ball arithmetic (`pbctune._rigorous._arb`).
@@ -29,7 +29,7 @@ import numpy as np
 
 __all__ = ["Interval", "IntervalBackend", "decimal_enclosure", "LIBM_ULPS"]
 
-#: Ulps added on each side of a libm result (sin, cos, exp, log, tanh) before arb re-confirms it.
+#: Ulps added on each side of a libm result (sin, cos, exp, log, tanh, asinh) before arb re-confirms it.
 LIBM_ULPS = 4
 
 _INF = np.inf
@@ -266,6 +266,9 @@ class IntervalBackend:
     def tanh(self, a):
         r = self._monotone(np.tanh, a)
         return Interval(np.maximum(r.lo, -1.0), np.minimum(r.hi, 1.0))
+
+    def asinh(self, a):
+        return self._monotone(np.arcsinh, a)
 
     def _periodic(self, fn, a, x_max, x_min):
         """``fn`` = sin or cos on intervals; ``x_max``/``x_min`` the phases of its maxima/minima."""

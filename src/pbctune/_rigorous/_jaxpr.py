@@ -102,7 +102,7 @@ def _batch_len(v):
 
 # --------------------------------------------------------------------------- rules
 def _elementwise(name):
-    unary = {"neg", "sqrt", "rsqrt", "sin", "cos", "exp", "log", "tanh", "abs", "sign", "square"}
+    unary = {"neg", "sqrt", "rsqrt", "sin", "cos", "exp", "log", "tanh", "asinh", "abs", "sign", "square"}
 
     def rule(ctx, eqn, ins):
         bk = ctx.bk
@@ -422,6 +422,7 @@ for _n in (
     "exp",
     "log",
     "tanh",
+    "asinh",
     "abs",
     "sign",
     "square",
