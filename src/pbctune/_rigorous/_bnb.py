@@ -89,7 +89,6 @@ class BoxProver:
         f1 = lambda z, th: (jax.grad(S)(z, th), jax.grad(Sd)(z, th))  # noqa: E731
         f2 = lambda z, th: (jax.hessian(S)(z, th), jax.hessian(Sd)(z, th))  # noqa: E731
         self.J0, self.J1, self.J2 = (make_closed_jaxpr(f, z0, th0) for f in (f0, f1, f2))
-        self.functions = (S, Sd)  # for provers that need further derivatives (`SplitProver`)
         self._point = jax.jit(jax.vmap(f0, in_axes=(0, None)))
         self.hess0 = [np.asarray(a) for a in jax.jit(f2)(z0, th0)]
 

@@ -112,7 +112,6 @@ class SplitProver:
         self.hess0 = base.hess0
         self.near_factor = float(near_factor)
         self.levels = 3 if self.n == 1 else 2  # bisections of each failing box per round
-        self.J3 = _third_derivatives(base, self.n)
         self.point = base.point
         self.check_point = base.check_point
 
@@ -162,19 +161,15 @@ class SplitProver:
         # Hessians on: the box (p = p_hat), the box x P0 (or the face's p), and, for boxes near 0, the hull with 0
         ni = np.nonzero(near)[0]
         L2, H2 = self._full(
-            np.vstack([lo, lo, np.minimum(lo[ni], 0.0), m]),
-            np.vstack([hi, hi, np.maximum(hi[ni], 0.0), m]),
-            np.vstack([p_hat, Ulo, p_hat[ni], p_hat]),
-            np.vstack([p_hat, Uhi, p_hat[ni], p_hat]),
+            np.vstack([lo, lo, np.minimum(lo[ni], 0.0)]),
+            np.vstack([hi, hi, np.maximum(hi[ni], 0.0)]),
+            np.vstack([p_hat, Ulo, p_hat[ni]]),
+            np.vstack([p_hat, Uhi, p_hat[ni]]),
         )
         (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls)
-        # third derivatives d2_e grad_p on the box: second-order centred forms of grad_p (see `_centred`)
-        (TS, TSd), bad3 = self._eval(self.J3, *self._full(lo, hi, p_hat, p_hat), bk_cls)
-        mid2 = slice(2 * K + len(ni), None)
-        bad2 = np.concatenate([bad2[: 2 * K + len(ni)] | np.concatenate([bad3, bad3, bad3[ni]]), bad2[mid2]])
-        bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K] | bad2[mid2]
+        bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K]
         bad_hull = np.zeros(K, bool)
-        bad_hull[ni] = bad2[2 * K : 2 * K + len(ni)]
+        bad_hull[ni] = bad2[2 * K :]
 
         def sl(v, *ix):
             return v[0][ix], v[1][ix]
@@ -184,36 +179,26 @@ class SplitProver:
         if faces:
             E["fj"], E["fs"] = fj, fs
 
-        def value(v, g, Hm):  # natural form on the box, intersected with the mean-value and the centred forms
+        def value(v, g):  # natural form on the box intersected with the mean-value form
             nat = sl(v, box)
             c = sl(v, mid)
             dv = np.sum(_absmax(*sl(g, box, slice(0, n))) * r, axis=1)
-            out = _intersect(nat, (c[0] - dv, c[1] + dv))
-            lin = np.sum(_absmax(*sl(g, mid, slice(0, n))) * r, axis=1)
-            q = _quad_bounds(*sl(Hm, e_rows, slice(0, n), slice(0, n)), r)
-            return _intersect(out, (c[0] - lin + 0.5 * q[0], c[1] + lin + 0.5 * q[1]))
+            return _intersect(nat, (c[0] - dv, c[1] + dv))
 
-        def pgrad(g, Hm, T):  # grad_p at p_hat: natural form intersected with the mean-value form (Hessian on e's rows)
+        def pgrad(g, Hm):  # grad_p at p_hat: natural form intersected with the mean-value form (Hessian on e's rows)
             nat = sl(g, box, slice(n, 2 * n))
             c = sl(g, mid, slice(n, 2 * n))
             Hpe = sl(Hm, e_rows, slice(n, 2 * n), slice(0, n))
             dv = np.einsum("kij,kj->ki", _absmax(*Hpe), r)
             out = _intersect(nat, (c[0] - dv, c[1] + dv))
-            Gm = sl(Hm, mid2, slice(n, 2 * n), slice(0, n))  # d_e grad_p at the centre
-            lin = np.einsum("kij,kj->ki", _absmax(*Gm), r)
-            q = _quad_bounds(*sl(T, box, slice(None), slice(0, n), slice(0, n)), r)
-            out = _intersect(out, (c[0] - lin + 0.5 * q[0], c[1] + lin + 0.5 * q[1]))
             return np.where(free, out[0], 0.0), np.where(free, out[1], 0.0)
 
-        E["s0"], E["sd0"] = value(S, gS, HS), value(Sd, gSd, HSd)
-        E["bS"], E["bSd"] = pgrad(gS, HS, TS), pgrad(gSd, HSd, TSd)
+        E["s0"], E["sd0"] = value(S, gS), value(Sd, gSd)
+        E["bS"], E["bSd"] = pgrad(gS, HS), pgrad(gSd, HSd)
         for key, Hm in (("HS", HS), ("HSd", HSd)):  # the near test's blocks, on the hull (NaN where not near)
             for part, ix in (("_ee", (slice(0, n), slice(0, n))), ("_pe", (slice(n, 2 * n), slice(0, n)))):
                 lo_, hi_ = np.full((K, n, n), np.nan), np.full((K, n, n), np.nan)
-                lo_[ni], hi_[ni] = (
-                    Hm[0][(slice(2 * K, 2 * K + len(ni)),) + ix],
-                    Hm[1][(slice(2 * K, 2 * K + len(ni)),) + ix],
-                )
+                lo_[ni], hi_[ni] = Hm[0][(slice(2 * K, None),) + ix], Hm[1][(slice(2 * K, None),) + ix]
                 E[key + part] = (lo_, hi_)
         A, lam = _lower_matrix(*_mask_free(sl(HS, reg, slice(n, 2 * n), slice(n, 2 * n)), free))
         beta2 = np.sum(_absmax(*E["bS"]) ** 2, axis=1)
@@ -442,32 +427,6 @@ def _box_lower(s0_lo, babs, lam, h):
     inner = babs <= lam[:, None] * h
     g = np.where(inner, -(babs**2) / (2 * lam[:, None]), 0.5 * lam[:, None] * h**2 - babs * h)
     return s0_lo + np.sum(g, axis=1)
-
-
-def _third_derivatives(base, n):
-    """The jaxpr of ``d2_e grad_p S`` and ``d2_e grad_p Sd`` (``(n, n, n)`` each, ``[i, j, k]``: ``d_ej d_ek d_pi``)."""
-    import jax
-    import jax.numpy as jnp
-
-    from ._jaxpr import make_closed_jaxpr
-
-    S, Sd = base.functions
-
-    def t(f):
-        return jax.jacfwd(jax.jacfwd(lambda z, th: jax.grad(f)(z, th)[n:]))
-
-    return make_closed_jaxpr(lambda z, th: (t(S)(z, th), t(Sd)(z, th)), jnp.zeros(2 * n), jnp.asarray(base.theta))
-
-
-def _quad_bounds(Hlo, Hhi, r):
-    """Bounds of ``u^T H u`` over ``|u_j| <= r_j`` and ``H`` in ``[Hlo, Hhi]`` (leading axes: batch, then rows)."""
-    rr = r[..., :, None] * r[..., None, :]
-    rr = np.broadcast_to(rr[:, None] if Hlo.ndim == 4 else rr, Hlo.shape)
-    diag = np.eye(Hlo.shape[-1], dtype=bool)
-    off = np.where(diag, 0.0, np.maximum(np.abs(Hlo), np.abs(Hhi)) * rr).sum(axis=(-1, -2))
-    dlo = np.where(diag, np.minimum(Hlo, 0.0) * rr, 0.0).sum(axis=(-1, -2))
-    dhi = np.where(diag, np.maximum(Hhi, 0.0) * rr, 0.0).sum(axis=(-1, -2))
-    return dlo - off, dhi + off
 
 
 class _Unsplittable(Exception):

@@ -135,17 +135,14 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     Z2 = np.vstack([p_hat, p_hat])
     (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
     (gS, gSd), b1 = ev(pr.base.J1, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
-    # rows: the box (the hull with 0 for near leaves) at p_hat, the box x P0, [the box x [-P, P]], the centre
     if faces:  # no decrease test on faces: the Hessians on B x [-P, P] are not needed
-        L2 = np.hstack([np.vstack([elo, lo, m]), np.vstack([p_hat, Ulo, p_hat])])
-        H2 = np.hstack([np.vstack([ehi, hi, m]), np.vstack([p_hat, Uhi, p_hat])])
+        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, Ulo])])
+        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, Uhi])])
     else:
-        L2 = np.hstack([np.vstack([elo, lo, lo, m]), np.vstack([p_hat, Ulo, -P, p_hat])])
-        H2 = np.hstack([np.vstack([ehi, hi, hi, m]), np.vstack([p_hat, Uhi, P, p_hat])])
+        L2 = np.hstack([np.vstack([elo, lo, lo]), np.vstack([p_hat, Ulo, -P])])
+        H2 = np.hstack([np.vstack([ehi, hi, hi]), np.vstack([p_hat, Uhi, P])])
     (HS, HSd), b2 = ev(pr.base.J2, L2, H2)
-    (TS, TSd), b3 = ev(pr.J3, np.hstack([lo, p_hat]), np.hstack([hi, p_hat]))
-    mid = len(L2) - K  # first row of the centre's Hessians
-    bad = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2.reshape(-1, K).any(axis=0) | b3
+    bad = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2.reshape(-1, K).any(axis=0)
     ok = np.zeros(K, bool)
     k1s, k2s = [], []
     half = arb(0.5)
@@ -167,9 +164,6 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
         faces=faces,
         half=half,
         tau=None if faces else tree.E.get("tau"),
-        TS=TS,
-        TSd=TSd,
-        mid=mid,
         idx=idx,
     )
     for t in range(K):
@@ -205,35 +199,23 @@ def _leaf(D, t, kind, A2, C, k1_floor):
         D.faces,
     )
     R = [arb(0, float(x)) for x in r[t]]
-    half, c = arb(0.5), D.mid + t
 
-    sq = [arb(0).union(arb(float(x)) * arb(float(x))) for x in r[t]]  # u_j^2 in [0, r_j^2]
-
-    def quad(Hf):  # (1/2) sum_jk H_jk u_j u_k over |u| <= r
-        dg = sum((Hf(j, j) * sq[j] for j in range(n)), arb(0))
-        return half * (dg + sum((Hf(j, k) * R[j] * R[k] for j in range(n) for k in range(n) if j != k), arb(0)))
-
-    def val(v, g, H):  # natural, mean-value and centred second-order forms, intersected
+    def val(v, g):
         mv = v[K + t] + sum((g[t, j] * R[j] for j in range(n)), arb(0))
-        cen = v[K + t] + sum((g[K + t, j] * R[j] for j in range(n)), arb(0)) + quad(lambda j, k: H[t, j, k])
-        m1 = _meet(v[t], mv)
-        return None if m1 is None else _meet(m1, cen)
+        return _meet(v[t], mv)
 
-    def pg(g, H, T) -> list:
+    def pg(g, H) -> list:
         out = []
         for i in range(n):
             if not free[t, i]:
                 out.append(arb(0))
                 continue
             mv = g[K + t, n + i] + sum((H[t, n + i, j] * R[j] for j in range(n)), arb(0))
-            cen = g[K + t, n + i] + sum((H[c, n + i, j] * R[j] for j in range(n)), arb(0))
-            cen = cen + quad(lambda j, k: T[t, i, j, k])
-            m1 = _meet(g[t, n + i], mv)
-            out.append(None if m1 is None else _meet(m1, cen))
+            out.append(_meet(g[t, n + i], mv))
         return out
 
-    s0, sd0 = val(S, gS, HS), val(Sd, gSd, HSd)
-    bS, bSd = pg(gS, HS, D.TS), pg(gSd, HSd, D.TSd)
+    s0, sd0 = val(S, gS), val(Sd, gSd)
+    bS, bSd = pg(gS, HS), pg(gSd, HSd)
     if any(x is None for x in [s0, sd0, *bS, *bSd]):
         return None
     assert s0 is not None and sd0 is not None  # (narrowing for the type checker)
