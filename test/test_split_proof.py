@@ -112,7 +112,8 @@ def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
         region=region,
         level=LEVEL * (1 - 1e-6),
         alpha_max=SHARP,
-        budget_s=6,
+        budget_s=60,  # a bound, not a target: the bisection stops at 5 % (two or three steps)
+        rel_tol=0.05,
         method="split",
     )
     assert pf.status == "proven"

@@ -302,7 +302,7 @@ class SplitProver:
             lo[2 * j + 1, j] = hi[2 * j + 1, j] = h[j]
         return _STree(lo, hi, np.zeros(len(lo), int), self.enclose(lo, hi, fj, fs), True)
 
-    def split(self, tree: "_STree", levels: int = 1) -> "_STree":
+    def split(self, tree: "_STree", levels: int = 1, deadline: float = np.inf) -> "_STree":
         """Bisect every box of ``tree`` ``levels`` times, each along its widest coordinate (in units of ``h``).
 
         Only the ``2^levels`` children of each box are enclosed: an interpreter pass costs about the same
@@ -323,8 +323,10 @@ class SplitProver:
             d2 = np.concatenate([d2, d2]) + 1
             parent = np.concatenate([parent, parent])
         parts = []
-        for s in range(0, len(lo2), 4096):
-            sl = slice(s, s + 4096)
+        for s in range(0, len(lo2), 1024):
+            if time.perf_counter() > deadline:  # a hard deadline: the caller reports "inconclusive"
+                raise _OutOfTime()
+            sl = slice(s, s + 1024)
             if tree.faces:
                 fj = tree.E["fj"][parent][sl]
                 fs = tree.E["fs"][parent][sl]
@@ -378,8 +380,8 @@ class SplitProver:
                 return "inconclusive", tree, None, None, examined
             keep = tree.take(np.nonzero(sc["ok"])[0])
             try:
-                child = self.split(tree.take(bad), self.levels)
-            except _Unsplittable:  # a point (a face of a 1-dof system) fails its test: nothing left to refine
+                child = self.split(tree.take(bad), self.levels, deadline)
+            except (_Unsplittable, _OutOfTime):  # a failing point (a 1-dof face), or the budget is spent
                 return "inconclusive", tree, None, None, examined
             examined += len(child.lo)
             joined = _STree.join([keep, child], faces)
@@ -431,6 +433,10 @@ def _box_lower(s0_lo, babs, lam, h):
 
 class _Unsplittable(Exception):
     """A failing box has no width left to bisect."""
+
+
+class _OutOfTime(Exception):
+    """The deadline passed while the children of a round were being enclosed."""
 
 
 def _mask_free(M, free):
