@@ -149,7 +149,8 @@ def _witness_holds(cert, lyap, w, alpha, level, part):
     if part == "(c)":
         assert Sd[0] + 2 * alpha * S[0] > 0
     else:
-        assert np.any(np.abs(z) == cert.region.half_widths(cert.canonical.n))
+        # on a face of the region, up to the rounding of state = x* + z and back
+        assert np.any(np.isclose(np.abs(z), cert.region.half_widths(cert.canonical.n), rtol=1e-12, atol=0))
 
 
 @pytest.mark.parametrize("k", [0])

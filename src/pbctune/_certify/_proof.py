@@ -365,17 +365,21 @@ def _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, me
 
 
 def _prove_at(sess, alpha, t0, deadline):
-    """The claim at one ``alpha``: faces, sampled falsifier, screen, arb confirmation."""
+    """The claim at one ``alpha``: faces, sampled falsifier, screen, arb confirmation.
+
+    Where the faces' proof is inconclusive, the sampled falsifier of (c) still runs: a false rate is refuted
+    by its witness whether or not (a) could be settled in time.
+    """
     st, w = sess.prove_faces(deadline)
     parts = {"(a) faces": st}
+    if st in ("proven", "inconclusive"):
+        wc = _falsify(sess.pr, alpha, sess.level, seed=sess.seed)
+        if wc is not None:
+            parts["(c) decrease"] = "refuted"
+            wc = dict(wc, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
+            return _result(sess, "refuted", alpha, np.nan, t0, wc, parts=parts)
     if st != "proven":
         return _result(sess, st, alpha, np.nan, t0, w, parts=parts)
-    w = _falsify(sess.pr, alpha, sess.level, seed=sess.seed)
-    if w is not None:
-        parts["(c) decrease"] = "refuted"
-        return _result(
-            sess, "refuted", alpha, np.nan, t0, dict(w, part="(c) Sdot + 2 alpha S > 0 in {S <= c}"), parts=parts
-        )
     st, kinds, w = sess.screen(alpha, deadline)
     parts["(c) decrease"] = st
     if st != "proven":

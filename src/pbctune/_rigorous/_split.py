@@ -48,6 +48,7 @@ from typing import Optional
 import numpy as np
 
 from ._arb import arb_precision
+from ._bnb import _join, _take
 from ._interval import IntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_upper_interval, psd_scaled
@@ -492,17 +493,3 @@ class _STree:
             _join([t.E for t in trees]),
             faces,
         )
-
-
-def _take(E, idx):
-    return {k: (tuple(a[idx] for a in v) if isinstance(v, tuple) else v[idx]) for k, v in E.items()}
-
-
-def _join(Es):
-    out = {}
-    for k, v in Es[0].items():
-        if isinstance(v, tuple):
-            out[k] = tuple(np.concatenate([E[k][i] for E in Es]) for i in range(len(v)))
-        else:
-            out[k] = np.concatenate([E[k] for E in Es])
-    return out
