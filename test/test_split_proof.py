@@ -42,7 +42,22 @@ def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
     alpha, level = 1.8, 0.029
     pf = prove_claim(cl, (fam, [EPS]), region, alpha, level, budget_s=120, method="split")
     assert pf.status == "proven", pf.to_dict()
-    assert "q-boxes" in pf.arithmetic and pf.k1 > 0 and pf.k2 >= pf.k1
+    assert "q-boxes" in pf.arithmetic
+    _dense_grid_agrees(cl, fam, region, pf, alpha, level)
+    # every leaf re-screened from enclosures in a second arithmetic (mpmath iv), with the p bounds the prover
+    # derives for these leaves (numpy), which are the proof's own
+    lo, hi, kinds = pf.leaves
+    sess = _session(cl, (fam, [EPS]), region, level, None, 10**6, 0, "split")
+    pr = sess.pr
+    assert isinstance(pr, SplitProver)
+    E = pr.enclose(lo, hi, bk_cls=MpmathIVBackend, P=pr.enclose(lo, hi)["P"])
+    sc = pr.screen(E, alpha, sess.k1_floor)
+    assert np.all(sc["ok"]), (kinds[~sc["ok"]], lo[~sc["ok"]])
+
+
+def _dense_grid_agrees(cl, fam, region, pf, alpha, level):
+    """A 401 x 401 grid of the region: no state of {S <= c} violates the rate or the envelope (k1, k2)."""
+    assert pf.k1 > 0 and pf.k2 >= pf.k1
     h = region.half_widths(1)
     g = np.linspace(-1, 1, 401)
     Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
@@ -53,19 +68,6 @@ def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
     r2 = np.sum(Z**2, axis=1)
     nz = inside & (r2 > 0)
     assert np.all(S[nz] >= pf.k1 * r2[nz] * (1 - 1e-9)) and np.all(S[nz] <= pf.k2 * r2[nz] * (1 + 1e-9))
-    # every leaf re-screened from enclosures in a second arithmetic (mpmath iv), with the proof's p bounds
-    lo, hi, kinds = pf.leaves
-    sess = _session(cl, (fam, [EPS]), region, level, None, 10**6, 0, "split")
-    pr = sess.pr
-    assert isinstance(pr, SplitProver)
-    E = pr.enclose(lo, hi, bk_cls=MpmathIVBackend, P=sess_P(pr, lo, hi))
-    sc = pr.screen(E, alpha, sess.k1_floor)
-    assert np.all(sc["ok"]), (kinds[~sc["ok"]], lo[~sc["ok"]])
-
-
-def sess_P(pr: SplitProver, lo, hi):
-    """The p bounds the prover derives (numpy screen) for the leaves: the mpmath re-check uses the same."""
-    return pr.enclose(lo, hi)["P"]
 
 
 def test_split_p_bounds_contain_the_sublevel_set(pend):
@@ -118,6 +120,7 @@ def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
     )
     assert pf.status == "proven"
     assert 0.8 * SHARP <= pf.proven_rate <= SHARP <= pb.local_rate(cl)
+    _dense_grid_agrees(cl, fam, region, pf, pf.proven_rate, pf.level)  # the proven rate attacked too
 
 
 def test_unknown_method_is_refused(pend):

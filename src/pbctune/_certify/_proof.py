@@ -558,7 +558,7 @@ def prove_rate(
             # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
             # rate proven so far is always in hand when the budget ends
             pf = _prove_at(sess, a, t0, deadline)
-            st = pf.status if pf.status != "proven" else "proven"
+            st = pf.status
             if pf.status == "proven":
                 proof, lo = pf, a
             elif pf.status == "refuted" and pf.witness is not None:

@@ -17,9 +17,8 @@ and ``p`` in a box ``P`` containing 0,
 with ``A`` positive definite, then ``S <= c`` implies
 ``(1/2) p^T A p + b_S^T p <= c - S(e, 0)``, an ellipsoid, so
 ``|p_i| <= |A^-1| |b_S| _i + sqrt((2 (c - S_lo) + |b_S|^2 / lambda_min(A)) (A^-1)_ii) =: P_i``.
-If the right side's radicand is negative, ``S > c`` on ``B x P0`` (*drop*). If
-``P_i < h_{p,i}`` for every ``i``, no point of ``{S <= c}`` over ``B`` lies on a
-``p`` face of ``B0``.
+The bounds are clipped to the region's ``h_p``. *drop*: ``S > c`` on ``B x P0``,
+from ``S >= S_lo + sum_i min_{|p_i| <= h_i} (lambda_min(A) p_i^2 / 2 - |b_S|_i |p_i|)``.
 
 *near* (``B`` close to 0): with ``H`` the hull of ``B`` and 0, ``a(e) = e^T Q_ee e``,
 ``Q_ee`` in ``(1/2) [Hess_ee V](H x 0)``, and ``b(e) = G e``, ``G`` in
@@ -29,12 +28,15 @@ If the right side's radicand is negative, ``S > c`` on ``B x P0`` (*drop*). If
 bounds ``S / |z|^2``.
 
 *far*: ``V = (1, p)^T [[a, b^T/2], [b/2, Q]] (1, p)`` with ``a``, ``b``
-enclosed on ``B`` (natural form intersected with the mean-value form):
-negative semidefinite proves ``V <= 0``; or the scalar bound
+enclosed on ``B`` (natural form intersected with the mean-value form). With the
+same form ``M_S`` of ``S``, ``-(M_V + tau M_{c-S})`` positive semidefinite for a
+``tau >= 0`` (the S-procedure) proves ``V <= 0`` where ``S <= c``; or the scalar bound
 ``a + |b|^T P + max(lambda_max(Q), 0) |P|^2 < 0``. The envelope is
 ``S - k1 (|e|_max^2 + |p|^2) >= 0`` in the same form.
 
-*faces of E0*: a face box (``e_j = +-h_j``) must be dropped.
+*faces of B0*: boxes of each face, ``e_j = +-h_j`` (``p`` free in ``P0``) or ``p_i = +-h_i``
+(``e`` in the box, the other ``p`` free), must be dropped, with the lower bound above taken around the
+face's base point. Every matrix test is Jacobi-scaled by powers of two (`psd_scaled`).
 
 The screen runs on float bounds of numpy intervals (`IntervalBackend`);
 `SplitProver.confirm` re-proves every leaf in arb ball arithmetic, which alone decides.
@@ -355,7 +357,7 @@ class SplitProver:
             pts.append(np.hstack([m, sgn * np.sign(b) * P]))
         return np.vstack(pts)
 
-    def grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None, chunk=4096):
+    def grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None):
         """Split failing boxes until all pass (``"proven"``), a witness is confirmed, or the budget ends.
 
         Same contract as `BoxProver.grow`: ``(status, tree, kinds, witness, boxes_examined)``.
