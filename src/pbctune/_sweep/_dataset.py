@@ -5,13 +5,16 @@ from __future__ import annotations
 import csv
 import json
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from .._errors import InputError
 from ._evaluate import FIGURES
 from ._plan import Plan
+
+if TYPE_CHECKING:  # xarray costs about 0.4 s to import: only sweeps load it
+    import xarray as xr
 
 __all__ = ["assemble", "write_csv", "write_dataset", "FORMATS"]
 
@@ -37,6 +40,8 @@ def assemble(plan: Plan, results: dict, attrs: dict) -> xr.Dataset:
     attrs : dict
         Attributes (model, gains, region, version, inputs); non-scalar values are stored as JSON text.
     """
+    import xarray as xr
+
     k = plan.size
     flat = {f: np.full(k, np.nan) for f in FIGURES}
     flat.update({s: np.empty(k, dtype=object) for s in _STRINGS})

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import os
-from typing import Any, Callable, Mapping, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
-import xarray as xr
 
 from .._errors import InputError
 from .._util._checks import as_gain
@@ -18,6 +17,9 @@ from ._plan import make_plan
 from ._progress import SweepProgress
 from ._spec import parse_vary, read_poses
 from ._store import Store
+
+if TYPE_CHECKING:  # xarray costs about 0.4 s to import: only sweeps load it
+    import xarray as xr
 
 __all__ = ["sweep"]
 
