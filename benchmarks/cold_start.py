@@ -5,7 +5,9 @@ Run ``python benchmarks/cold_start.py [--only certify|reproduce] [--keep]``.
 Each command runs as a fresh subprocess (a new Python and a new JAX), twice, with the persistent
 compilation cache in a new, empty temporary folder (``PBCTUNE_CACHE_DIR``): the first run is a cold
 start (a fresh install: nothing compiled), the second a warm start from the cache the first one
-filled. Both happen in this run, on this machine. The targets of issue 12 (on 2 cores):
+filled. A third run is the baseline: warm, but with the saved traced programs off
+(``PBCTUNE_PROGRAM_CACHE=off``), which is how a warm start ran before they existed: every program is
+traced again and only XLA's compilation comes from the cache. All happen in this run, on this machine. The targets of issue 12 (on 2 cores):
 
 * second ``pbctune reproduce`` < 20 s;
 * second ``pbctune certify --model pera`` < 8 s;
@@ -49,11 +51,12 @@ def _cache_size(folder: str) -> tuple:
     return k, b
 
 
-def run(name: str, cache: str, out: str) -> float:
+def run(name: str, cache: str, out: str, programs: bool = True) -> float:
     argv = _pbctune() + COMMANDS[name]
     if name == "reproduce":
         argv += ["--out", out]
     env = dict(os.environ, PBCTUNE_CACHE_DIR=cache)
+    env["PBCTUNE_PROGRAM_CACHE"] = "on" if programs else "off"
     env.pop("TF_CPP_MIN_LOG_LEVEL", None)
     t0 = time.perf_counter()
     r = subprocess.run(argv, env=env, capture_output=True, text=True, cwd=out)
@@ -64,6 +67,13 @@ def run(name: str, cache: str, out: str) -> float:
     if alarms:
         print(f"    ! {len(alarms)} XLA cache-reload warnings printed to the user")
     return wall
+
+
+def _load() -> str:
+    try:
+        return f"{os.getloadavg()[0]:.2f}"
+    except OSError:  # pragma: no cover - not on every platform
+        return "n/a"
 
 
 def main() -> None:
@@ -79,13 +89,21 @@ def main() -> None:
         out = os.path.join(root, "out")
         os.makedirs(out)
         print(f"pbctune {' '.join(COMMANDS[name])}  (cache {cache}, empty)")
-        for i in (1, 2):
-            wall = run(name, cache, out)
+        for i in (1, 2, 3):
+            wall = run(name, cache, out, programs=i != 3)
             k, b = _cache_size(cache)
             results[(name, i)] = wall
-            label = "first (cold, empty cache)" if i == 1 else "second (warm, cache filled)"
-            print(f"  {label:28s} {wall:7.1f} s   cache: {k} programs, {b / 2**20:.1f} MiB")
+            label = {
+                1: "first (cold, empty cache)",
+                2: "second (warm, cache filled)",
+                3: "baseline: warm, compiled only",
+            }[i]
+            print(f"  {label:30s} {wall:7.1f} s   cache: {k} compiled programs, {b / 2**20:.1f} MiB   load {_load()}")
         print(f"  speed-up of the warm start: {results[(name, 1)] / results[(name, 2)]:.1f}x")
+        print(
+            f"  speed-up of the saved traced programs (second run against the baseline, which traces every "
+            f"program again with PBCTUNE_PROGRAM_CACHE=off): {results[(name, 3)] / results[(name, 2)]:.1f}x"
+        )
         if args.keep:
             print(f"  kept {root}")
         else:

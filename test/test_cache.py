@@ -88,13 +88,17 @@ def test_cache_info_and_clear(monkeypatch, tmp_path, capsys):
     for i in range(3):
         (folder / f"jit_f-{i}-cache").write_bytes(b"x" * 100)
     (folder / "sub").mkdir()
+    (folder / "exports").mkdir()
+    for i in range(2):  # saved traced programs (pbctune._util._program_cache)
+        (folder / "exports" / f"{i:064x}.jaxexport").write_bytes(b"y" * 10)
     monkeypatch.setattr(_cache, "cache_dir", lambda: str(folder))
     monkeypatch.setenv("PBCTUNE_CACHE_DIR", str(folder))
     assert cli.main(["cache", "info", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["enabled"] and d["folder"] == str(folder) and d["entries"] == 3 and d["bytes"] == 300
+    assert d["enabled"] and d["folder"] == str(folder) and d["entries"] == 3 and d["bytes"] == 320
+    assert d["saved_programs"] == 2
     assert cli.main(["cache", "info"]) == 0
-    assert "3 compiled programs" in capsys.readouterr().out
+    assert "3 compiled programs, 2 saved traced programs" in capsys.readouterr().out
     assert cli.main(["cache", "clear"]) == 0
     assert "removed 3 compiled programs" in capsys.readouterr().out
     assert os.listdir(folder) == []

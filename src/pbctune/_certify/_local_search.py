@@ -13,17 +13,20 @@ import threading
 import warnings
 from typing import Optional, overload
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize
 
+from .._util._checks import is_concrete
 from .._util._lockstep import run_lockstep
+from .._util._program_cache import cached_jit
 from ._region import Box
 
 
 def _xs(cf):
+    if is_concrete(cf.q_star):  # numpy on the host: no op-by-op dispatch
+        return jnp.asarray(np.concatenate([np.asarray(cf.q_star, dtype=np.float64), np.zeros(cf.n)]))
     return jnp.concatenate([jnp.asarray(cf.q_star), jnp.zeros(cf.n)])
 
 
@@ -41,7 +44,7 @@ def _S_Sd(fam, z, th, coords):
     return H + C @ th, Hd + Cd @ th, dx @ dx
 
 
-@eqx.filter_jit
+@cached_jit
 def _batch(fam, Z, th, coords):
     return jax.vmap(lambda z: _S_Sd(fam, z, th, coords))(Z)
 

@@ -8,7 +8,6 @@ gains: the gains are array leaves of the pytree, not constants baked in).
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +16,7 @@ from .._errors import InputError
 from .._util._batch import chunks, pad_rows
 from .._util._linalg import mm, sym, sym_eig_min
 from .._util._options import COORDINATE_CHOICES, check_choice
+from .._util._program_cache import cached_jit
 from ._lyapunov import Lyapunov
 
 __all__ = ["pointwise", "region_terms", "upsilon_parts", "rates_at", "pointwise_rates", "hessians_at_origin"]
@@ -24,7 +24,7 @@ __all__ = ["pointwise", "region_terms", "upsilon_parts", "rates_at", "pointwise_
 _CHUNK = 4096
 
 
-@eqx.filter_jit
+@cached_jit
 def _vmapped(fn, obj, X, extra):
     return jax.vmap(lambda x: fn(obj, x, extra))(X)
 
@@ -138,7 +138,7 @@ def _matrix_blocks(k: int):
         start += _MU_SMALL
 
 
-@eqx.filter_jit
+@cached_jit
 def _mu_block(P0, P1, eps):
     """``lambda_min(P0_k + eps_j P1_k)`` for a block of matrices and of eps values: shape (len(eps), k)."""
     return jax.vmap(lambda e: jax.vmap(sym_eig_min)(P0 + e * P1))(eps)
@@ -163,7 +163,7 @@ def min_eig_over(P0, P1, eps):
     return min_eig_values(P0, P1, eps).min(axis=1)
 
 
-@eqx.filter_jit
+@cached_jit
 def _local_data(fam):
     cf = fam.cf
     z = jnp.zeros(cf.n)
@@ -225,7 +225,7 @@ def from_canonical_batch(cf, X):
     return pointwise(_from_can, cf, np.atleast_2d(np.asarray(X, dtype=np.float64)))
 
 
-@eqx.filter_jit
+@cached_jit
 def jacobian_to_canonical(cf, x):
     """Jacobian of (36) at ``x`` (original coordinates)."""
     return jax.jacfwd(cf.to_canonical)(x)

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import equinox as eqx
 import numpy as np
 
 from .._errors import PbcError
+from .._util._program_cache import cached_jit
 
 __all__ = ["modal_participation", "joint_true_rates", "linearization", "local_rate"]
 
@@ -187,7 +187,7 @@ def linearization(closed_loop):
     return np.asarray(_jacobian(closed_loop))
 
 
-@eqx.filter_jit
+@cached_jit
 def _jacobian(closed_loop):
     # jitted with the closed loop as an argument: one compiled program serves all gains of a structure
     return closed_loop.jacobian()

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import EquilibriumError, InputError
+from .._util._program_cache import cached_jit
 from ._closed_loop import ClosedLoop
 from ._pid import PIDPBC
 
@@ -123,7 +124,7 @@ def builder_keywords(builder: Callable) -> tuple:
     return tuple(p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
 
 
-@eqx.filter_jit
+@cached_jit
 def _newton_step(ctrl, q):
     g = jax.grad(ctrl.Ud)(q)
     H = jax.hessian(ctrl.Ud)(q)

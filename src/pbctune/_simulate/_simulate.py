@@ -7,7 +7,6 @@ import time
 from dataclasses import dataclass
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +14,7 @@ import numpy as np
 from .._errors import InputError, ModelError, PbcError
 from .._util._batch import chunks, pow2_bucket
 from .._util._options import check_choice
+from .._util._program_cache import cached_jit
 from ._field import closed_loop_field, describe_field
 
 __all__ = ["SimulationResult", "simulate"]
@@ -136,7 +136,7 @@ def _solver(name):
 _MIN_BATCH = 16
 
 
-@eqx.filter_jit
+@cached_jit(checks_as_nan=True)  # simulate() validates ts and dt0 before diffrax checks them
 def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0):
     """Integrate a batch and evaluate ``u`` and ``H_d`` on the saved states (one compiled program)."""
     term = diffrax.ODETerm(lambda t, y, args: fn(y))
@@ -168,7 +168,7 @@ def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dt
     return jax.vmap(one)(x0)
 
 
-@eqx.filter_jit
+@cached_jit
 def _eval_field(fn, x):
     return jax.vmap(fn)(x)
 
@@ -272,6 +272,8 @@ def simulate(
         ts = np.asarray(t_eval, dtype=np.float64).reshape(-1)
         if len(ts) < 2 or not np.all(np.isfinite(ts)) or np.any(np.diff(ts) < 0) or ts[-1] <= ts[0]:
             raise InputError("t_eval must hold at least two finite, non-decreasing times with t_eval[-1] > t_eval[0].")
+    if dt0 is not None and not (np.isfinite(dt0) and float(dt0) > 0):
+        raise InputError(f"dt0: the initial step must be a positive number of seconds; got {dt0}.")
     fn = closed_loop_field(closed_loop, field, fast=fast)
     sol_obj = _solver(solver)
     f0 = np.asarray(_eval_field(fn, jnp.asarray(x0)))

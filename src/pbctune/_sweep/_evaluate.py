@@ -18,12 +18,12 @@ import inspect
 from dataclasses import dataclass, field
 from typing import Any
 
-import equinox as eqx
 import jax
 import numpy as np
 
 from .._errors import CertificateError, EquilibriumError, GainError
 from .._util._batch import pad_rows, pow2_bucket
+from .._util._program_cache import cached_jit
 from ._models import ModelRecipe, build_system
 from ._plan import Batch
 
@@ -99,7 +99,7 @@ def _config(job: Job, batch: Batch, r: int):
     return params, mats["kp"], mats["ki"], mats["kd"], q
 
 
-@eqx.filter_jit
+@cached_jit
 def _jacobians(system, gc, kd_zero, KP, KI, KD, Q):
     from .._loop._pid import pid_pbc
 
@@ -112,7 +112,7 @@ def _jacobians(system, gc, kd_zero, KP, KI, KD, Q):
     return jax.vmap(one)(KP, KI, KD, Q)
 
 
-@eqx.filter_jit
+@cached_jit
 def _hessians(system, Q):
     return jax.vmap(system.hess_U)(Q)
 

@@ -2,29 +2,30 @@
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 
+from .._util._program_cache import cached_jit
 
-@eqx.filter_jit
+
+@cached_jit
 def _jac_batch(build, args, thetas):
     # one compiled program per (builder, structure, batch size): the gains are traced
     return jax.vmap(lambda th: build(args, th).jacobian())(thetas)
 
 
-@eqx.filter_jit
+@cached_jit
 def _djac(build, args, theta):
     # dA/dtheta, shape (2n, 2n, p), by forward-mode autodiff through the closed loop
     return jax.jacfwd(lambda th: build(args, th).jacobian())(theta)
 
 
-@eqx.filter_jit
+@cached_jit
 def _control_batch(build, args, theta, X):
     cl = build(args, theta)
     return jax.vmap(cl.control)(X)
 
 
-@eqx.filter_jit
+@cached_jit
 def _dcontrol(build, args, theta, X):
     return jax.jacfwd(lambda th: jax.vmap(build(args, th).control)(X))(theta)
 

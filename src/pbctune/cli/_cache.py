@@ -14,6 +14,7 @@ import shutil
 
 from .._config import CACHE_ENV, cache_dir, cache_setting
 from .._errors import PbcError
+from .._util._program_cache import PROGRAM_ENV, program_stats, programs_enabled
 
 __all__ = ["register", "cmd_cache_info", "cmd_cache_clear", "cache_stats"]
 
@@ -50,6 +51,8 @@ def cmd_cache_info(args) -> int:
         "setting": source if folder == configured or folder is None else "jax_compilation_cache_dir (JAX config)",
         "env": {CACHE_ENV: os.environ.get(CACHE_ENV)},
         **cache_stats(folder),
+        "saved_programs": program_stats(os.path.join(folder, "exports") if folder else None)["programs"],
+        "saved_programs_enabled": programs_enabled(),
     }
     if args.json:
         print(json.dumps(info, indent=2))
@@ -59,7 +62,10 @@ def cmd_cache_info(args) -> int:
         return 0
     print(f"compilation cache: on, {folder}")
     print(f"chosen by:         {info['setting']}")
-    print(f"contents:          {info['entries']} compiled programs, {_human(info['bytes'])}")
+    saved = info["saved_programs"] if info["saved_programs_enabled"] else f"off ({PROGRAM_ENV}=off)"
+    print(
+        f"contents:          {info['entries']} compiled programs, {saved} saved traced programs, {_human(info['bytes'])}"
+    )
     print(f"move it with {CACHE_ENV}=/folder, disable it with {CACHE_ENV}=off, empty it with `pbctune cache clear`")
     return 0
 

@@ -1,0 +1,223 @@
+"""The saved-program layer (`pbctune._util._program_cache`): keys that cannot confuse two programs.
+
+A saved program is reused only under a key that determines the traced program; these tests attack the
+key (constants, arrays, shapes, dtypes, closures and code that differ must give different keys; the same
+program in another process must give the same key), and check that what the layer cannot describe or
+save runs through `equinox.filter_jit` with the same numbers.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pbctune
+from pbctune._util import _program_cache as pc
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(pc, "program_folder", lambda: str(tmp_path))
+    pc.STATS.clear()
+    return tmp_path
+
+
+def _saved(folder):
+    return sorted(f for f in os.listdir(folder) if f.endswith(".jaxexport"))
+
+
+def _scaled(a, x):  # a module-level function of the test file: not keyable (user code)
+    return a * x
+
+
+def _key(fun, *args):
+    cj = pc._CachedJit(fun, False)
+    leaves, treedef = jax.tree_util.tree_flatten((args, {}))
+    dyn = [i for i, x in enumerate(leaves) if pc.eqx.is_array(x)]
+    static = tuple((i, type(x), x) for i, x in enumerate(leaves) if i not in set(dyn))
+    return cj._key(treedef, static, tuple(pc._aval(leaves[i]) for i in dyn))
+
+
+def test_saved_program_is_reused_with_the_same_numbers(folder):
+    fun = functools.partial(jnp.matmul, np.array([[1.0, 2.0], [3.0, 4.0]]))
+    x = np.array([0.5, -1.5])
+    first = pc.cached_jit(fun)(x)
+    assert _saved(folder) and any("exported" in k for k in pc.STATS)
+    pc.STATS.clear()
+    again = pc.cached_jit(fun)(x)  # a new wrapper: nothing in memory, the file is read
+    assert any("loaded" in k for k in pc.STATS) and not any("exported" in k for k in pc.STATS)
+    np.testing.assert_array_equal(np.asarray(first), np.asarray(again))
+    np.testing.assert_array_equal(np.asarray(first), np.array([[1.0, 2.0], [3.0, 4.0]]) @ x)
+
+
+@pytest.mark.parametrize(
+    "other",
+    [
+        functools.partial(jnp.matmul, np.array([[1.0, 2.0], [3.0, 4.000000000000001]])),  # one ulp in a constant
+        functools.partial(jnp.matmul, np.array([[1.0, 2.0], [3.0, 4.0]], dtype=np.float32)),  # its dtype
+        functools.partial(jnp.matmul, np.array([[1.0, 2.0], [3.0, 4.0]]).T),  # its layout
+        functools.partial(jnp.subtract, np.array([[1.0, 2.0], [3.0, 4.0]])),  # another function
+    ],
+)
+def test_keys_differ_whenever_the_program_can(other):
+    base = functools.partial(jnp.matmul, np.array([[1.0, 2.0], [3.0, 4.0]]))
+    x = np.array([0.5, -1.5])
+    assert _key(base, x) is not None and _key(other, x) is not None
+    assert _key(base, x) != _key(other, x)
+
+
+def test_keys_differ_for_shapes_dtypes_static_values_and_trees():
+    base = functools.partial(jnp.multiply, 2.0)
+    x = np.ones(3)
+    k = _key(base, x)
+    assert k is not None
+    assert k == _key(functools.partial(jnp.multiply, 2.0), np.zeros(3))  # values of dynamic arrays do not matter
+    assert k != _key(base, np.ones(4))
+    assert k != _key(base, np.ones(3, dtype=np.float32))
+    assert k != _key(functools.partial(jnp.multiply, 2), x)  # an int against a float
+    assert k != _key(functools.partial(jnp.multiply, 2.0000000000000004), x)  # one ulp
+    assert k != _key(base, (x,))  # another argument tree
+
+
+def test_closure_cells_defaults_and_code_are_part_of_a_function_key():
+    from pbctune._util import _batch
+
+    desc = pc._canon(_batch.pow2_bucket)
+    assert desc == pc._canon(_batch.pow2_bucket) and desc[0] == "fn"
+    code = pc._code(_batch.pow2_bucket.__code__)
+    assert code != pc._code(_batch.chunks.__code__)
+
+    def make(c):
+        return lambda y: y * c
+
+    # a function of this test file is user code: never keyable, whatever it closes over
+    with pytest.raises(pc._Unkeyable):
+        pc._canon(make(1.0))
+    # a keyable function's closure cells are described by content
+    one, two = (
+        pc._canon(functools.partial(jnp.add, np.array([1.0]))),
+        pc._canon(functools.partial(jnp.add, np.array([2.0]))),
+    )
+    assert one != two
+
+
+def test_user_code_runs_without_the_saved_layer(folder):
+    out = pc.cached_jit(_scaled)(np.array(3.0), np.arange(4.0))
+    np.testing.assert_array_equal(np.asarray(out), 3.0 * np.arange(4.0))
+    assert not _saved(folder)
+    assert any("unkeyable" in k for k in pc.STATS)
+
+
+def test_calls_inside_a_trace_and_unsavable_programs_fall_back(folder):
+    fun = pc.cached_jit(functools.partial(jnp.multiply, 3.0))
+    out = jax.vmap(fun)(jnp.arange(3.0))  # called inside a trace: filter_jit
+    np.testing.assert_array_equal(np.asarray(out), 3.0 * np.arange(3.0))
+    assert not _saved(folder)
+    # a host callback cannot be saved: the call runs through filter_jit, and a marker stops later retries
+    unsavable = pc.cached_jit(jax.pure_callback)
+    args = (functools.partial(np.add, 1.0), jax.ShapeDtypeStruct((2,), jnp.float64), np.zeros(2))
+    np.testing.assert_array_equal(np.asarray(unsavable(*args)), np.ones(2))
+    assert not _saved(folder)
+    assert any("not exportable" in k for k in pc.STATS)
+    assert any(f.endswith(".unsavable") for f in os.listdir(folder))
+    pc.STATS.clear()
+    np.testing.assert_array_equal(np.asarray(pc.cached_jit(jax.pure_callback)(*args)), np.ones(2))
+    assert not any("not exportable" in k for k in pc.STATS)  # the marker was read: no second export attempt
+
+
+def test_a_damaged_file_is_removed_and_traced_again(folder):
+    fun = functools.partial(jnp.add, np.array([1.0, 2.0]))
+    x = np.array([10.0, 20.0])
+    pc.cached_jit(fun)(x)
+    (name,) = _saved(folder)
+    (folder / name).write_bytes(b"not a program")
+    pc.STATS.clear()
+    out = pc.cached_jit(fun)(x)
+    np.testing.assert_array_equal(np.asarray(out), [11.0, 22.0])
+    assert any("exported" in k for k in pc.STATS)
+    assert (folder / name).read_bytes() != b"not a program"
+
+
+def test_off_switch(monkeypatch):
+    monkeypatch.setenv(pc.PROGRAM_ENV, "off")
+    assert pc.program_folder() is None
+    np.testing.assert_array_equal(np.asarray(pc.cached_jit(functools.partial(jnp.add, 1.0))(np.zeros(2))), np.ones(2))
+
+
+_CHILD = """
+import numpy as np, jax
+import pbctune
+from pbctune._util import _program_cache as pc
+from pbctune._simulate._simulate import _eval_field, closed_loop_field
+fn = closed_loop_field(pbctune.pid_pbc(pbctune.models.pendulum(), kp=[4.0], ki=[2.0], kd=[0.5]), "plant")
+leaves, treedef = jax.tree_util.tree_flatten(((fn, np.zeros((4, 2))), {}))
+dyn = [i for i, x in enumerate(leaves) if pc.eqx.is_array(x)]
+static = tuple((i, type(x), x) for i, x in enumerate(leaves) if i not in set(dyn))
+print(pc._CachedJit(_eval_field.fun, False)._key(treedef, static, tuple(pc._aval(leaves[i]) for i in dyn)))
+A = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+x = pc.cached_jit(jax.numpy.linalg.solve)(A, np.ones(3))  # a LAPACK call in a saved program
+assert np.allclose(A @ np.asarray(x), 1.0)
+print(sorted(k.split()[-1] for k in pc.STATS))
+"""
+
+
+def _field(**model):
+    from pbctune._simulate._simulate import closed_loop_field
+
+    return closed_loop_field(pbctune.pid_pbc(pbctune.models.pendulum(**model), kp=[4.0], ki=[2.0], kd=[0.5]), "plant")
+
+
+def test_the_same_program_has_the_same_key_in_another_process(tmp_path):
+    """Keys come from content, never from addresses or reference counts (marshal's output had those).
+
+    The second process also runs a LAPACK solve from a loaded program: without `_prepare_linalg` that
+    crashed the process (jaxlib initializes LAPACK only when it lowers a linear-algebra primitive).
+    """
+    from pbctune._simulate._simulate import _eval_field
+
+    env = {**os.environ, "PBCTUNE_CACHE_DIR": str(tmp_path)}
+    runs = [
+        subprocess.run([sys.executable, "-c", _CHILD], capture_output=True, text=True, env=env, check=True).stdout
+        for _ in range(2)
+    ]
+    keys = [r.split("\n")[0].strip() for r in runs]
+    first, second = (eval(r.split("\n")[1]) for r in runs)  # noqa: S307 - our own child's printed list
+    assert first and set(first) == {"exported"}  # the model check, the loop's offset and the solve
+    assert second == ["loaded"] * len(first)
+    mine = _key(_eval_field.fun, _field(), np.zeros((4, 2)))
+    assert mine is not None and keys == [mine, mine]
+
+
+def test_saved_programs_give_filter_jit_s_numbers_for_two_models(folder):
+    """Two pendulums with other masses: whether the mass is an array leaf or part of the key, each call
+    must give the numbers of its own model."""
+    from pbctune._simulate._simulate import _eval_field
+
+    X = np.random.default_rng(0).uniform(-1, 1, (8, 2))
+    light, heavy = _field(), _field(m=1.7)
+    for fn in (light, heavy, light):
+        np.testing.assert_array_equal(np.asarray(_eval_field(fn, X)), np.asarray(_eval_field.jitted(fn, X)))
+    assert not np.array_equal(np.asarray(_eval_field(light, X)), np.asarray(_eval_field(heavy, X)))
+    assert _saved(folder)
+    fresh = pc._CachedJit(_eval_field.fun, False)  # nothing in memory: both read from the files
+    np.testing.assert_array_equal(np.asarray(fresh(heavy, X)), np.asarray(_eval_field.jitted(heavy, X)))
+    np.testing.assert_array_equal(np.asarray(fresh(light, X)), np.asarray(_eval_field.jitted(light, X)))
+
+
+def test_no_saved_program_inside_a_trace_even_on_constants(folder):
+    """Inside make_jaxpr (the rigorous interpreter's entry) a call on constants must inline its program:
+    a ``call_exported`` primitive would hide it from the interval rules."""
+    system = pbctune.models.pendulum()
+    jaxpr = jax.make_jaxpr(lambda x: system.M(np.array([0.3])) * x)(1.0)
+    assert "call_exported" not in str(jaxpr)
+    fun = pc.cached_jit(functools.partial(jnp.multiply, 2.0))
+    assert "call_exported" not in str(jax.make_jaxpr(lambda x: fun(np.ones(2)) * x)(1.0))
+    assert not _saved(folder)
+    np.testing.assert_allclose(np.asarray(system.M(np.array([0.3]))), np.asarray(system._M(jnp.array([0.3]))))
