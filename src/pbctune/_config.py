@@ -72,7 +72,7 @@ def cache_dir() -> Optional[str]:
     """The folder of the persistent compilation cache in use, or None when it is off."""
     import jax
 
-    return jax.config.values.get("jax_compilation_cache_dir") or None
+    return getattr(jax.config, "jax_compilation_cache_dir", None) or None  # `values` builds a dict per read
 
 
 def enable_cache() -> Optional[str]:

@@ -50,6 +50,7 @@ from typing import Any, Callable, Optional
 import equinox as eqx
 import jax
 import numpy as np
+from jax._src.core import trace_state_clean as _trace_state_clean  # no public name; jax is pinned < 0.10
 from jax.core import Tracer
 
 from .._config import OFF_VALUES, cache_dir
@@ -131,7 +132,7 @@ def _settings() -> tuple:
     names = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion")
     from equinox import _errors as eqx_errors  # error_if's behaviour is traced into the program
 
-    flags = tuple((n, str(jax.config.values.get(n))) for n in names)
+    flags = tuple((n, str(getattr(jax.config, n))) for n in names)  # attributes: `values` builds a dict per read
     return (*flags, ("EQX_ON_ERROR", str(getattr(eqx_errors, "EQX_ON_ERROR", None))))
 
 
@@ -292,9 +293,10 @@ def _tracing() -> bool:
     A saved program called there would appear in the caller's program as a ``call_exported``
     primitive, which the rigorous interpreter (and jax.export itself, nested) cannot look into.
     """
-    from jax._src.core import trace_state_clean  # jax has no public name for it; jax is pinned below 0.10
+    return not _trace_state_clean()
 
-    return not trace_state_clean()
+
+_ARRAYS = (np.ndarray, np.generic, jax.Array)  # what equinox.filter_jit traces (equinox.is_array); Tracers too
 
 
 class _Program:
@@ -326,30 +328,35 @@ class _CachedJit:
 
     def __call__(self, *args, **kwargs):
         folder = program_folder()
-        if folder is None or jax.config.values.get("jax_disable_jit"):
+        if folder is None or jax.config.jax_disable_jit or _tracing():
             return self.jitted(*args, **kwargs)
         leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
-        if _tracing() or any(isinstance(x, Tracer) for x in leaves):
-            return self.jitted(*args, **kwargs)
-        dyn = [i for i, x in enumerate(leaves) if eqx.is_array(x)]
-        dynset = set(dyn)
-        static = tuple((i, type(x), x) for i, x in enumerate(leaves) if i not in dynset)
-        avals = tuple(_aval(leaves[i]) for i in dyn)
+        dyn, arrays, fast, static = [], [], [], []
+        for i, x in enumerate(leaves):  # one pass: this runs on every call (thousands per certificate)
+            if isinstance(x, _ARRAYS):
+                if isinstance(x, Tracer):
+                    return self.jitted(*args, **kwargs)
+                dyn.append(i)
+                arrays.append(x)
+                fast.append((x.shape, x.dtype, getattr(x, "weak_type", False)))
+            else:
+                static.append((i, type(x), x))
+        static = tuple(static)
         try:
-            mkey = (treedef, static, avals, folder, _settings())
-            hash(mkey)
-        except TypeError:
+            mkey = (treedef, static, tuple(fast), folder, _settings())
+            prog = self.memo.get(mkey)
+        except TypeError:  # an unhashable static value: filter_jit says why
             return self.jitted(*args, **kwargs)
-        prog = self.memo.get(mkey)
         if prog is None:
             with self.lock:
                 prog = self.memo.get(mkey)
                 if prog is None:
+                    avals = tuple(_aval(x) for x in arrays)
                     prog = self._load_or_export(folder, treedef, leaves, dyn, static, avals)
                     self.memo[mkey] = prog
         if not isinstance(prog, _Program):  # _NOT_EXPORTABLE
             return self.jitted(*args, **kwargs)
-        return prog.call(*[leaves[i] for i in dyn])
+        return prog.call(*arrays)
 
     def _key(self, treedef, static, avals) -> Optional[str]:
         try:
