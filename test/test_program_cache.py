@@ -221,3 +221,12 @@ def test_no_saved_program_inside_a_trace_even_on_constants(folder):
     assert "call_exported" not in str(jax.make_jaxpr(lambda x: fun(np.ones(2)) * x)(1.0))
     assert not _saved(folder)
     np.testing.assert_allclose(np.asarray(system.M(np.array([0.3]))), np.asarray(system._M(jnp.array([0.3]))))
+
+
+def test_a_custom_jvp_rule_is_part_of_the_key():
+    """Two custom_jvp functions with the same primal and other derivative rules trace other programs under grad."""
+    one, two = jax.custom_jvp(jnp.sin), jax.custom_jvp(jnp.sin)
+    one.defjvp(functools.partial(jnp.add, 1.0))  # (keyable stand-ins: only the key is compared)
+    two.defjvp(functools.partial(jnp.add, 2.0))
+    assert pc._canon(one) != pc._canon(two)
+    assert pc._canon(one) == pc._canon(one)

@@ -222,8 +222,13 @@ def _canon(v, depth: int = 0, seen: Optional[set] = None) -> Any:  # noqa: C901 
             raise _Unkeyable(f"module {v.__name__}")
         return ("module", v.__name__)
     wrapped = getattr(v, "__wrapped__", None)
-    if wrapped is not None and _root(type(v)) in _KEYABLE_ROOTS:  # jax.jit and friends
-        return ("wrapped", type(v).__module__, type(v).__qualname__, _canon(wrapped, d, seen))
+    if wrapped is not None and _root(type(v)) in _KEYABLE_ROOTS:  # jax.jit, jax.custom_jvp and friends
+        try:  # a custom_jvp's rule and the like live beside __wrapped__
+            # custom_jvp's fun, jvp and nondiff_argnums; not __wrapped__, __doc__ or jit's private _jit_info
+            rest = {k: x for k, x in vars(v).items() if not k.startswith("_")}
+        except TypeError:  # a C object (jax.jit's PjitFunction): its options do not change the traced program
+            rest = {}
+        return ("wrapped", type(v).__module__, type(v).__qualname__, _canon(wrapped, d, seen), _canon(rest, d, seen))
     return _canon_object(v, d, seen)
 
 
