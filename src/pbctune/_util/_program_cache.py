@@ -128,11 +128,16 @@ def _environment() -> tuple:
     return (_FORMAT, sys.version, tuple(versions), h.hexdigest(), jax.default_backend(), dev.device_kind)
 
 
+def _flag(name: str):
+    """A JAX setting, read as an attribute (``jax.config.values`` builds a dict on every read)."""
+    return getattr(jax.config, name)
+
+
 def _settings() -> tuple:
     names = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion")
     from equinox import _errors as eqx_errors  # error_if's behaviour is traced into the program
 
-    flags = tuple((n, str(getattr(jax.config, n))) for n in names)  # attributes: `values` builds a dict per read
+    flags = tuple((n, str(_flag(n))) for n in names)
     return (*flags, ("EQX_ON_ERROR", str(getattr(eqx_errors, "EQX_ON_ERROR", None))))
 
 
@@ -333,7 +338,7 @@ class _CachedJit:
 
     def __call__(self, *args, **kwargs):
         folder = program_folder()
-        if folder is None or jax.config.jax_disable_jit or _tracing():
+        if folder is None or _flag("jax_disable_jit") or _tracing():
             return self.jitted(*args, **kwargs)
         leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
         dyn, arrays, fast, static = [], [], [], []
