@@ -230,3 +230,36 @@ def test_a_custom_jvp_rule_is_part_of_the_key():
     two.defjvp(functools.partial(jnp.add, 2.0))
     assert pc._canon(one) != pc._canon(two)
     assert pc._canon(one) == pc._canon(one)
+
+
+def test_tracing_checks_as_nan_does_not_leak_into_later_traces():
+    """equinox's jitted check is keyed on its explicit mode: a later trace still raises."""
+    import equinox as eqx
+
+    with pc._equinox_checks("nan"):
+        jax.make_jaxpr(lambda x: eqx.error_if(x, x > 0, "must be <= 0"))(jnp.ones(3))
+    with pytest.raises(Exception, match="must be <= 0"):
+        jax.block_until_ready(eqx.filter_jit(lambda x: eqx.error_if(x, x > 0, "must be <= 0"))(jnp.ones(3)))
+
+
+def test_objects_with_hidden_state_numpy_scalars_weak_types_and_sets():
+    import operator
+
+    with pytest.raises(pc._Unkeyable):
+        pc._canon(operator.itemgetter(0))  # a C object: its index is invisible to vars()
+    with pytest.raises(pc._Unkeyable):
+        pc._canon({"a", "b"})  # iteration order of strings differs between processes
+    assert pc._canon(slice(0, 1)) != pc._canon(slice(0, 2))
+    assert pc._canon(np.float64(2.0)) != pc._canon(2.0)
+    assert pc._canon(jnp.asarray(2.0)) != pc._canon(jax.lax.convert_element_type(2.0, jnp.float64))
+    assert pc._canon({"a": 1, "b": 2}) != pc._canon({"b": 2, "a": 1})  # a trace may iterate in order
+
+
+def test_weakly_typed_outputs_are_not_saved(folder):
+    """A loaded program returns strongly typed outputs, which would change later dtype promotion."""
+    x = jnp.asarray(3.0)
+    fun = pc.cached_jit(functools.partial(jnp.multiply, 2.0))
+    out = fun(x)
+    ref = pc.eqx.filter_jit(functools.partial(jnp.multiply, 2.0))(x)
+    assert ref.weak_type and out.weak_type  # the same dtype semantics as filter_jit
+    assert not _saved(folder) and any("not exportable" in k for k in pc.STATS)

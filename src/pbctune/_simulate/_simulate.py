@@ -109,11 +109,12 @@ _SUCCESS, _MAX_STEPS, _OTHER_FAILURE = 0, 1, 2
 
 def _result_code(result):
     """``_SUCCESS``, ``_MAX_STEPS`` or ``_OTHER_FAILURE`` for a diffrax result (traceable)."""
-    return jnp.where(
+    code = jnp.where(
         result == diffrax.RESULTS.successful,
         _SUCCESS,
         jnp.where(result == diffrax.RESULTS.max_steps_reached, _MAX_STEPS, _OTHER_FAILURE),
     )
+    return code.astype(jnp.int64)  # strongly typed: a saved program returns it so too (pbctune._util._program_cache)
 
 
 def _solver(name):
@@ -163,7 +164,8 @@ def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dt
         u, Hd = jax.vmap(lambda y: (fn.parts(y)[1], closed_loop.Hd_x(y)))(ysafe)
         u = jnp.where(ok, u, jnp.nan)
         Hd = jnp.where(ok[:, 0], Hd, jnp.nan)
-        return ys, u, Hd, sol.stats["num_steps"], sol.stats["num_rejected_steps"], _result_code(sol.result)
+        steps = [jnp.asarray(sol.stats[k]).astype(jnp.int64) for k in ("num_steps", "num_rejected_steps")]
+        return ys, u, Hd, *steps, _result_code(sol.result)  # strongly typed (diffrax's counts are weak)
 
     return jax.vmap(one)(x0)
 

@@ -50,6 +50,7 @@ from typing import Any, Callable, Optional
 import equinox as eqx
 import jax
 import numpy as np
+from jax._src.config import trace_context as _trace_context  # what jax.jit keys on; no public name (jax < 0.10)
 from jax._src.core import trace_state_clean as _trace_state_clean  # no public name; jax is pinned < 0.10
 from jax.core import Tracer
 
@@ -84,7 +85,7 @@ def programs_enabled() -> bool:
 
 def program_folder() -> Optional[str]:
     """The folder of saved programs, or None when the layer is off."""
-    if not programs_enabled():
+    if not programs_enabled() or _SOURCE is None:
         return None
     folder = cache_dir()
     return None if folder is None else os.path.join(folder, "exports")
@@ -114,8 +115,17 @@ def _environment() -> tuple:
             versions.append((name, importlib.metadata.version(name)))
         except importlib.metadata.PackageNotFoundError:
             versions.append((name, None))
+    from .._version import __version__
+
+    dev = jax.devices()[0]
+    return (_FORMAT, __version__, sys.version, tuple(versions), _SOURCE, jax.default_backend(), dev.device_kind)
+
+
+def _source_hash() -> Optional[str]:
+    """SHA-256 over the path and content of every ``.py`` file of pbctune (None when there are none)."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     h = hashlib.sha256()
+    count = 0
     for dirpath, dirnames, files in os.walk(root):
         dirnames.sort()
         for f in sorted(files):
@@ -124,8 +134,14 @@ def _environment() -> tuple:
                 h.update(os.path.relpath(path, root).encode())
                 with open(path, "rb") as fh:
                     h.update(hashlib.sha256(fh.read()).digest())
-    dev = jax.devices()[0]
-    return (_FORMAT, sys.version, tuple(versions), h.hexdigest(), jax.default_backend(), dev.device_kind)
+                count += 1
+    return h.hexdigest() if count else None
+
+
+#: The source as this process imported it (hashed at import, a few milliseconds). A file edited later
+#: would give programs traced by the old code the new code's key, so `_write` checks it again and
+#: saves nothing once it differs. Without source files (a zipped or bytecode-only install) the layer is off.
+_SOURCE = _source_hash()
 
 
 def _flag(name: str):
@@ -134,11 +150,10 @@ def _flag(name: str):
 
 
 def _settings() -> tuple:
-    names = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion")
+    """The JAX settings that jax.jit's own cache keys on (its trace context), and equinox's error mode."""
     from equinox import _errors as eqx_errors  # error_if's behaviour is traced into the program
 
-    flags = tuple((n, str(_flag(n))) for n in names)
-    return (*flags, ("EQX_ON_ERROR", str(getattr(eqx_errors, "EQX_ON_ERROR", None))))
+    return (_trace_context(), str(getattr(eqx_errors, "EQX_ON_ERROR", None)))
 
 
 def _root(obj) -> str:
@@ -186,28 +201,44 @@ def _canon(v, depth: int = 0, seen: Optional[set] = None) -> Any:  # noqa: C901 
     if depth > _MAX_DEPTH:
         raise _Unkeyable("too deep")
     seen = set() if seen is None else seen
-    if isinstance(v, float):
-        return ("f", v.hex())
-    if isinstance(v, _SCALARS):
-        return (type(v).__name__, v)
-    if isinstance(v, (np.ndarray, np.generic, jax.Array)):
-        a = np.asarray(v)
+    if isinstance(v, (np.ndarray, np.generic, jax.Array)):  # before float: np.float64 is a float
+        try:
+            a = np.asarray(v)
+        except TypeError as exc:  # e.g. PRNG key arrays
+            raise _Unkeyable(f"array {type(v).__name__}") from exc
         if a.dtype == object:
             raise _Unkeyable("object array")
-        return ("a", a.dtype.str, a.shape, hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest())
+        weak = bool(getattr(v, "weak_type", False))
+        digest = hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+        return ("a", type(v).__name__, a.dtype.str, a.dtype.name, a.shape, weak, digest)
+    if type(v) is float:
+        return ("f", v.hex())
+    if type(v) in _SCALARS:
+        return (type(v).__name__, v)
+    if isinstance(v, (float, *_SCALARS)):  # a subclass (an IntEnum, a named float): its class and value
+        return ("sub", _canon(type(v), depth + 1, seen), repr(v))
     if isinstance(v, np.dtype):
-        return ("dtype", v.str)
+        return ("dtype", v.str, v.name)
+    if isinstance(v, slice):
+        return ("slice", _canon((v.start, v.stop, v.step), depth + 1, seen))
+    if isinstance(v, range):
+        return ("range", v.start, v.stop, v.step)
     if id(v) in seen:
         raise _Unkeyable("cycle")
     seen = seen | {id(v)}
     d = depth + 1
-    if isinstance(v, (tuple, list)):
+    if type(v) in (tuple, list):
         return (type(v).__name__, tuple(_canon(x, d, seen) for x in v))
-    if isinstance(v, dict):
-        items = [(_canon(k, d, seen), _canon(x, d, seen)) for k, x in v.items()]
-        return ("dict", tuple(sorted(items, key=repr)))
-    if isinstance(v, (set, frozenset)):
-        return (type(v).__name__, tuple(sorted((_canon(x, d, seen) for x in v), key=repr)))
+    if isinstance(v, tuple) and hasattr(v, "_fields"):  # a named tuple: its class and fields
+        return ("namedtuple", _canon(type(v), d, seen), tuple(_canon(x, d, seen) for x in v))
+    if isinstance(v, (tuple, list)):
+        raise _Unkeyable(f"sequence {type(v).__qualname__}")
+    if isinstance(v, dict):  # in insertion order: a trace may iterate over it
+        if type(v) is not dict:
+            raise _Unkeyable(f"mapping {type(v).__qualname__}")
+        return ("dict", tuple((_canon(k, d, seen), _canon(x, d, seen)) for k, x in v.items()))
+    if isinstance(v, (set, frozenset)):  # iteration order of strings differs between processes
+        raise _Unkeyable("a set")
     if isinstance(v, type):
         if _root(v) not in _KEYABLE_ROOTS:
             raise _Unkeyable(f"class {v!r}")
@@ -280,7 +311,10 @@ def _canon_object(v, d: int, seen: set) -> tuple:
     slots = [s for c in cls.__mro__ for s in getattr(c, "__slots__", ()) if s not in ("__dict__", "__weakref__")]
     for s in slots:
         state.append((s, _canon(getattr(v, s, None), d, seen)))
-    if not state and cls.__init__ is not object.__init__ and not hasattr(v, "__dict__"):
+    python_slots = any("__slots__" in vars(c) for c in cls.__mro__ if c is not object)
+    if not hasattr(v, "__dict__") and not python_slots:
+        # instances of a Python class have a __dict__ or declared slots: this is a C type (slice,
+        # itemgetter, method-wrapper, iterators, ...), whose state the key cannot see
         raise _Unkeyable(f"object of class {cls.__qualname__} has state the key cannot see")
     return ("obj", cls.__module__, cls.__qualname__, tuple(state))
 
@@ -426,6 +460,8 @@ class _CachedJit:
             with _equinox_checks("nan" if self.checks_as_nan else None):
                 exp = jax.export.export(jax.jit(flat))(*specs)
             exp.serialize()  # outputs that cannot be saved fail here, not at the write
+            if any(getattr(a, "weak_type", False) for a in exp.out_avals):
+                raise ValueError("weakly typed outputs (a loaded program returns them strongly typed)")
         except PbcError:
             raise
         except Exception as exc:  # noqa: BLE001 - anything jax.export cannot save runs through filter_jit instead
@@ -464,6 +500,8 @@ def _read(path: str):
 
 def _write(folder: str, path: str, exp) -> None:
     """Write atomically (a temporary file in the same folder, then a rename); a failure only costs the warm start."""
+    if _source_hash() != _SOURCE:  # pbctune's files changed since this process imported them
+        return
     try:
         os.makedirs(folder, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
@@ -483,19 +521,28 @@ def _write(folder: str, path: str, exp) -> None:
 
 @contextlib.contextmanager
 def _equinox_checks(mode: Optional[str]):
-    """Trace equinox's runtime checks (`equinox.error_if`) as NaN outputs instead of host callbacks."""
+    """Trace equinox's runtime checks (`equinox.error_if`) as NaN outputs instead of host callbacks.
+
+    The mode is passed to equinox's jitted check as its explicit ``on_error`` argument, which is part
+    of that jit's cache key. Setting equinox's global ``EQX_ON_ERROR`` instead leaked: the check traced
+    under it was reused by later traces in the process, which then returned NaN instead of raising.
+    """
     if mode is None:
         yield
         return
     from equinox import _errors as eqx_errors
 
     with _CHECKS_LOCK:
-        before = getattr(eqx_errors, "EQX_ON_ERROR")
-        setattr(eqx_errors, "EQX_ON_ERROR", mode)  # read by equinox.error_if at trace time
+        before = getattr(eqx_errors, "branched_error_if_impl_jit")
+
+        def explicit(x, pred, index, msgs, *, on_error):
+            return before(x, pred, index, msgs, on_error=mode if on_error == "default" else on_error)
+
+        setattr(eqx_errors, "branched_error_if_impl_jit", explicit)  # looked up by error_if on every call
         try:
             yield
         finally:
-            setattr(eqx_errors, "EQX_ON_ERROR", before)
+            setattr(eqx_errors, "branched_error_if_impl_jit", before)
 
 
 _CHECKS_LOCK = threading.Lock()
