@@ -199,3 +199,26 @@ def pera_sims():
         cl = pera_loop(name)
         out[name] = (cl, pbctune.simulate(cl, x0, 3.0, n_points=N_POINTS, rtol=1e-10, atol=1e-12))
     return out
+
+
+#: The sharp certificate of the pendulum loop of issue 10 (default region): eps, level and claimed rate,
+#: shared by the two provers' tests (test_proof.py, test_split_proof.py).
+PEND_EPS, PEND_LEVEL, PEND_SHARP = 0.03501824303010746, 0.029053176077638597, 1.9885593234432575
+
+
+def pendulum_proof_setup():
+    """``(closed loop, LyapunovFamily, default region)`` of the issue-10 pendulum."""
+    cl = pid_pbc(pbctune.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
+    fam = pbctune.LyapunovFamily(pbctune.canonical_form(cl), "phi", "AT")
+    return cl, fam, pbctune.default_region(cl)
+
+
+def package_S_Sdot(fam, theta, X_orig):
+    """S and Sdot from the package's own formulas (LyapunovFamily.terms, (8)), independent of the provers'."""
+    cf = fam.cf
+
+    def one(xo):
+        H, C, Hd, Cd, _ = fam.terms(cf.to_canonical(xo))
+        return H + C @ theta, Hd + Cd @ theta
+
+    return (np.asarray(a) for a in jax.jit(jax.vmap(one))(jnp.asarray(X_orig)))

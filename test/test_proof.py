@@ -2,36 +2,22 @@
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import pbctune as pb
+from conftest import PEND_EPS as EPS
+from conftest import PEND_LEVEL as LEVEL
+from conftest import PEND_SHARP as SHARP
+from conftest import package_S_Sdot, pendulum_proof_setup
 from pbctune._certify._proof import _prover, prove_claim, prove_rate
 from pbctune._rigorous import MpmathIVBackend, evaluate
 from pbctune._rigorous._psd import eig_lower_interval
 
-#: the sharp certificate of the pendulum loop of issue 10 (default region): eps, level, claimed rate
-EPS, LEVEL, SHARP = 0.03501824303010746, 0.029053176077638597, 1.9885593234432575
-
 
 @pytest.fixture(scope="module")
 def pend():
-    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
-    fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
-    return cl, fam, pb.default_region(cl)
-
-
-def _package_S_Sdot(cl, fam, theta, X_orig):
-    """S and Sdot from the package's own formulas (LyapunovFamily.terms, (8)) in canonical coordinates."""
-    cf = fam.cf
-
-    def one(xo):
-        H, C, Hd, Cd, _ = fam.terms(cf.to_canonical(xo))
-        return H + C @ theta, Hd + Cd @ theta
-
-    return (np.asarray(a) for a in jax.jit(jax.vmap(one))(jnp.asarray(X_orig)))
+    return pendulum_proof_setup()
 
 
 def _mpmath_recheck(pr, lo, hi, kinds, alpha, level):
@@ -69,7 +55,7 @@ def test_pendulum_claim_proven_and_dense_grid_agrees(pend):
     h = region.half_widths(1)
     g = np.linspace(-1, 1, 301)
     Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
-    S, Sd = _package_S_Sdot(cl, fam, np.array([EPS]), np.asarray(cl.x_star) + Z)
+    S, Sd = package_S_Sdot(fam, np.array([EPS]), np.asarray(cl.x_star) + Z)
     inside = S <= level
     assert inside.sum() > 1000
     assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
@@ -94,7 +80,7 @@ def _check_witness(cl, fam, pf, alpha, level, part):
     assert pf.status == "refuted", pf.to_dict()
     w = pf.witness
     assert w["part"].startswith(part)
-    S, Sd = _package_S_Sdot(cl, fam, np.array([EPS]), np.asarray(w["state"])[None])
+    S, Sd = package_S_Sdot(fam, np.array([EPS]), np.asarray(w["state"])[None])
     assert S[0] <= level * (1 + 1e-12)
     if part == "(c)":
         assert Sd[0] + 2 * alpha * S[0] > 0 and w["V"] > 0

@@ -3,38 +3,23 @@ false claims are refuted, and its p bounds and S-procedure hold on samples."""
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import pbctune as pb
+from conftest import PEND_EPS as EPS
+from conftest import PEND_LEVEL as LEVEL
+from conftest import PEND_SHARP as SHARP
+from conftest import package_S_Sdot, pendulum_proof_setup
 from pbctune._certify._proof import _session, prove_claim, prove_rate
 from pbctune._rigorous import MpmathIVBackend
 from pbctune._rigorous._psd import _pow2_scale, psd_scaled, psd_scaled_arb
 from pbctune._rigorous._split import SplitProver, _box_lower
 
-#: the sharp certificate of the pendulum loop of issue 10 (default region), as in test_proof.py
-EPS, LEVEL, SHARP = 0.03501824303010746, 0.029053176077638597, 1.9885593234432575
-
 
 @pytest.fixture(scope="module")
 def pend():
-    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
-    fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
-    return cl, fam, pb.default_region(cl)
-
-
-def _S_Sdot(cl, fam, X_orig):
-    """S and Sdot from the package's own formulas (LyapunovFamily.terms, (8)), independent of the prover's."""
-    cf = fam.cf
-    th = np.array([EPS])
-
-    def one(xo):
-        H, C, Hd, Cd, _ = fam.terms(cf.to_canonical(xo))
-        return H + C @ th, Hd + Cd @ th
-
-    return (np.asarray(a) for a in jax.jit(jax.vmap(one))(jnp.asarray(X_orig)))
+    return pendulum_proof_setup()
 
 
 def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
@@ -61,7 +46,7 @@ def _dense_grid_agrees(cl, fam, region, pf, alpha, level):
     h = region.half_widths(1)
     g = np.linspace(-1, 1, 401)
     Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
-    S, Sd = _S_Sdot(cl, fam, np.asarray(cl.x_star) + Z)
+    S, Sd = package_S_Sdot(fam, np.array([EPS]), np.asarray(cl.x_star) + Z)
     inside = S <= level
     assert inside.sum() > 1000
     assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
