@@ -267,11 +267,7 @@ def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=Fals
 
     Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None.
     """
-    split = isinstance(pr, SplitProver)
-    if split:
-        res = pr.confirm(tree, kinds, alpha, level, k1_floor, deadline=deadline)
-    else:
-        res = pr.confirm(tree.lo, tree.hi, kinds, alpha, level, k1_floor, deadline=deadline)
+    res = pr.confirm_tree(tree, kinds, alpha, level, k1_floor, deadline=deadline)
     k1, k2 = res["k1"], res["k2"]
     bad = np.nonzero(~res["ok"])[0]
     if len(bad) == 0:
@@ -441,8 +437,9 @@ def prove_claim(
     k1_floor : float, optional
         Leaves must show ``S >= k1_floor |z|^2``; default 5 % of ``lambda_min(Hess S(x*))/2``.
     method : {"split", "full"}
-        "split" (default) branches over the configuration half of the state only, with the bounds on the
-        momenta that ``S <= c`` implies and Taylor forms in the momenta; "full" branches over the whole state.
+        "split" branches over the configuration half of the state only, with the bounds on the
+        momenta that ``S <= c`` implies and Taylor forms in the momenta; "full" (default) branches over the
+        whole state.
 
     Returns
     -------

@@ -174,6 +174,10 @@ class BoxProver:
         return dist <= self.near_factor * w
 
     # ------------------------------------------------------------ arb confirmation
+    def confirm_tree(self, tree, kind, alpha, level, k1_floor, **kw) -> dict:
+        """`confirm` on a tree's leaves (the interface `SplitProver.confirm_tree` shares)."""
+        return self.confirm(tree.lo, tree.hi, kind, alpha, level, k1_floor, **kw)
+
     def confirm(self, lo, hi, kind, alpha, level, k1_floor, *, prec=64, chunk=256, deadline=np.inf) -> dict:
         """Re-prove every leaf in arb: ``kind`` per leaf in {"drop", "far", "near"}.
 

@@ -39,7 +39,7 @@ same form ``M_S`` of ``S``, ``-(M_V + tau M_{c-S})`` positive semidefinite for a
 face's base point. Every matrix test is Jacobi-scaled by powers of two (`psd_scaled`).
 
 The screen runs on float bounds of numpy intervals (`IntervalBackend`);
-`SplitProver.confirm` re-proves every leaf in arb ball arithmetic, which alone decides.
+`SplitProver.confirm_tree` re-proves every leaf in arb ball arithmetic, which alone decides.
 """
 
 from __future__ import annotations
@@ -396,7 +396,7 @@ class SplitProver:
         return self.split(tree)
 
     # ------------------------------------------------------------ arb confirmation
-    def confirm(self, tree, kinds, alpha, level, k1_floor, *, prec=64, chunk=128, deadline=np.inf) -> dict:
+    def confirm_tree(self, tree, kinds, alpha, level, k1_floor, *, prec=64, chunk=128, deadline=np.inf) -> dict:
         """Re-prove every leaf in arb with its screen's kind and p bounds; same contract as `BoxProver.confirm`."""
         from flint import arb
 
