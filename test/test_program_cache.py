@@ -20,6 +20,7 @@ import pytest
 
 import pbctune
 from pbctune._util import _program_cache as pc
+from pbctune._util import _program_key as pk
 
 
 @pytest.fixture
@@ -42,7 +43,7 @@ def _key(fun, *args):
     leaves, treedef = jax.tree_util.tree_flatten((args, {}))
     dyn = [i for i, x in enumerate(leaves) if pc.eqx.is_array(x)]
     static = tuple((i, type(x), x) for i, x in enumerate(leaves) if i not in set(dyn))
-    return cj._key(treedef, static, tuple(pc._aval(leaves[i]) for i in dyn))
+    return cj._key(treedef, static, tuple(pk.aval(leaves[i]) for i in dyn))
 
 
 def test_saved_program_is_reused_with_the_same_numbers(folder):
@@ -89,21 +90,21 @@ def test_keys_differ_for_shapes_dtypes_static_values_and_trees():
 def test_closure_cells_defaults_and_code_are_part_of_a_function_key():
     from pbctune._util import _batch
 
-    desc = pc._canon(_batch.pow2_bucket)
-    assert desc == pc._canon(_batch.pow2_bucket) and desc[0] == "fn"
-    code = pc._code(_batch.pow2_bucket.__code__)
-    assert code != pc._code(_batch.chunks.__code__)
+    desc = pk.describe(_batch.pow2_bucket)
+    assert desc == pk.describe(_batch.pow2_bucket) and desc[0] == "fn"
+    code = pk.code_hash(_batch.pow2_bucket.__code__)
+    assert code != pk.code_hash(_batch.chunks.__code__)
 
     def make(c):
         return lambda y: y * c
 
     # a function of this test file is user code: never keyable, whatever it closes over
-    with pytest.raises(pc._Unkeyable):
-        pc._canon(make(1.0))
+    with pytest.raises(pk.Unkeyable):
+        pk.describe(make(1.0))
     # a keyable function's closure cells are described by content
     one, two = (
-        pc._canon(functools.partial(jnp.add, np.array([1.0]))),
-        pc._canon(functools.partial(jnp.add, np.array([2.0]))),
+        pk.describe(functools.partial(jnp.add, np.array([1.0]))),
+        pk.describe(functools.partial(jnp.add, np.array([2.0]))),
     )
     assert one != two
 
@@ -155,12 +156,13 @@ _CHILD = """
 import numpy as np, jax
 import pbctune
 from pbctune._util import _program_cache as pc
+from pbctune._util import _program_key as pk
 from pbctune._simulate._simulate import _eval_field, closed_loop_field
 fn = closed_loop_field(pbctune.pid_pbc(pbctune.models.pendulum(), kp=[4.0], ki=[2.0], kd=[0.5]), "plant")
 leaves, treedef = jax.tree_util.tree_flatten(((fn, np.zeros((4, 2))), {}))
 dyn = [i for i, x in enumerate(leaves) if pc.eqx.is_array(x)]
 static = tuple((i, type(x), x) for i, x in enumerate(leaves) if i not in set(dyn))
-print(pc._CachedJit(_eval_field.fun, False)._key(treedef, static, tuple(pc._aval(leaves[i]) for i in dyn)))
+print(pc._CachedJit(_eval_field.fun, False)._key(treedef, static, tuple(pk.aval(leaves[i]) for i in dyn)))
 A = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
 x = pc.cached_jit(jax.numpy.linalg.solve)(A, np.ones(3))  # a LAPACK call in a saved program
 assert np.allclose(A @ np.asarray(x), 1.0)
@@ -228,8 +230,8 @@ def test_a_custom_jvp_rule_is_part_of_the_key():
     one, two = jax.custom_jvp(jnp.sin), jax.custom_jvp(jnp.sin)
     one.defjvp(functools.partial(jnp.add, 1.0))  # (keyable stand-ins: only the key is compared)
     two.defjvp(functools.partial(jnp.add, 2.0))
-    assert pc._canon(one) != pc._canon(two)
-    assert pc._canon(one) == pc._canon(one)
+    assert pk.describe(one) != pk.describe(two)
+    assert pk.describe(one) == pk.describe(one)
 
 
 def test_tracing_checks_as_nan_does_not_leak_into_later_traces():
@@ -245,14 +247,14 @@ def test_tracing_checks_as_nan_does_not_leak_into_later_traces():
 def test_objects_with_hidden_state_numpy_scalars_weak_types_and_sets():
     import operator
 
-    with pytest.raises(pc._Unkeyable):
-        pc._canon(operator.itemgetter(0))  # a C object: its index is invisible to vars()
-    with pytest.raises(pc._Unkeyable):
-        pc._canon({"a", "b"})  # iteration order of strings differs between processes
-    assert pc._canon(slice(0, 1)) != pc._canon(slice(0, 2))
-    assert pc._canon(np.float64(2.0)) != pc._canon(2.0)
-    assert pc._canon(jnp.asarray(2.0)) != pc._canon(jax.lax.convert_element_type(2.0, jnp.float64))
-    assert pc._canon({"a": 1, "b": 2}) != pc._canon({"b": 2, "a": 1})  # a trace may iterate in order
+    with pytest.raises(pk.Unkeyable):
+        pk.describe(operator.itemgetter(0))  # a C object: its index is invisible to vars()
+    with pytest.raises(pk.Unkeyable):
+        pk.describe({"a", "b"})  # iteration order of strings differs between processes
+    assert pk.describe(slice(0, 1)) != pk.describe(slice(0, 2))
+    assert pk.describe(np.float64(2.0)) != pk.describe(2.0)
+    assert pk.describe(jnp.asarray(2.0)) != pk.describe(jax.lax.convert_element_type(2.0, jnp.float64))
+    assert pk.describe({"a": 1, "b": 2}) != pk.describe({"b": 2, "a": 1})  # a trace may iterate in order
 
 
 def test_weakly_typed_outputs_are_not_saved(folder):
@@ -263,3 +265,26 @@ def test_weakly_typed_outputs_are_not_saved(folder):
     ref = pc.eqx.filter_jit(functools.partial(jnp.multiply, 2.0))(x)
     assert ref.weak_type and out.weak_type  # the same dtype semantics as filter_jit
     assert not _saved(folder) and any("not exportable" in k for k in pc.STATS)
+
+
+class _Slotted:
+    __slots__ = ("__hidden", "shown")  # a mangled slot (stored as _Slotted__hidden) and a plain one
+
+    def __init__(self, hidden, shown):
+        self.__hidden = hidden
+        self.shown = shown
+
+
+class _OneSlot:
+    __slots__ = "value"  # a string: one slot, not five
+
+    def __init__(self, value):
+        self.value = value
+
+
+def test_slots_are_described_by_content_mangled_or_not(monkeypatch):
+    monkeypatch.setattr(pk, "_KEYABLE_ROOTS", pk._KEYABLE_ROOTS | {__name__.split(".")[0]})
+    assert pk.describe(_Slotted(1.0, 2.0)) != pk.describe(_Slotted(3.0, 2.0))  # the mangled slot counts
+    assert pk.describe(_Slotted(1.0, 2.0)) != pk.describe(_Slotted(1.0, 4.0))
+    assert pk.describe(_OneSlot(1.0)) != pk.describe(_OneSlot(2.0))
+    assert pk.describe(_Slotted(1.0, 2.0)) == pk.describe(_Slotted(1.0, 2.0))

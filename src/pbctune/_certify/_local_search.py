@@ -18,16 +18,14 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import minimize
 
-from .._util._checks import is_concrete
+from .._util._checks import rest_state
 from .._util._lockstep import run_lockstep
 from .._util._program_cache import cached_jit
 from ._region import Box
 
 
 def _xs(cf):
-    if is_concrete(cf.q_star):  # numpy on the host: no op-by-op dispatch
-        return jnp.asarray(np.concatenate([np.asarray(cf.q_star, dtype=np.float64), np.zeros(cf.n)]))
-    return jnp.concatenate([jnp.asarray(cf.q_star), jnp.zeros(cf.n)])
+    return rest_state(cf.q_star, cf.n)
 
 
 def _S_Sd(fam, z, th, coords):

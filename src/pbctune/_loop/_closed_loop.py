@@ -17,9 +17,8 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from .._util._checks import is_concrete
+from .._util._checks import rest_state
 from .._util._linalg import spd_inverse
 from ._controller import Controller
 
@@ -56,9 +55,7 @@ class ClosedLoop(eqx.Module):
     @property
     def x_star(self):
         """Equilibrium ``(q*, 0)`` as a length-2n vector."""
-        if is_concrete(self.q_star):  # numpy on the host: no op-by-op dispatch
-            return jnp.asarray(np.concatenate([np.asarray(self.q_star, dtype=np.float64), np.zeros(self.n)]))
-        return jnp.concatenate([self.q_star, jnp.zeros(self.n)])
+        return rest_state(self.q_star, self.n)
 
     # ---------------------------------------------------------------- (17)
     def Md(self, q):

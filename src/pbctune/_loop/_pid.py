@@ -12,7 +12,7 @@ import numpy as np
 from .._errors import GainError
 from .._util._checks import as_gain, is_concrete
 from .._util._linalg import mm, spd_inverse, spd_solve
-from .._util._program_cache import host_call
+from .._util._program_cache import host_evaluated
 from ._closed_loop import ClosedLoop
 from ._controller import Controller
 
@@ -163,6 +163,7 @@ class PIDPBC(Controller):
         }
 
 
+@host_evaluated  # one compiled program instead of op-by-op dispatch
 def _integral_offset(system, q_star, KI):
     """``kappa`` of law (21): ``-G^T q* - K_I^-1 G^+ grad U(q*)``."""
     return -system.G.T @ q_star - jnp.linalg.solve(KI, system.G_pinv @ system.grad_U(q_star))
@@ -220,10 +221,8 @@ def pid_pbc(system, kp, ki, kd=None, q_star=None, *, gravity_compensation=False)
                 f"this one has m = {m} < n = {n}. Use gravity_compensation=False."
             )
         kappa = -G.T @ q_star
-    elif concrete:  # one compiled program instead of op-by-op dispatch
-        kappa = host_call(_integral_offset, system, q_star, jnp.asarray(KI))
     else:
-        kappa = _integral_offset(system, q_star, KI)
+        kappa = _integral_offset(system, q_star, jnp.asarray(KI))
     if concrete:
         hess = np.asarray(system.hess_U(q_star)) if not gravity_compensation else np.zeros((n, n))
         Gn = np.asarray(G)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .._errors import EquilibriumError, ModelError
 from .._util._linalg import mm, spd_inverse, sym
-from .._util._program_cache import host_call, on_host
+from .._util._program_cache import host_evaluated
 
 __all__ = ["MechanicalSystem"]
 
@@ -43,6 +43,7 @@ def _left_annihilator(G: np.ndarray) -> np.ndarray:
     return u[:, m:].T
 
 
+@host_evaluated
 def _values_at(system, Q):
     """``M(q)`` (unsymmetrized) and ``U(q)`` at the rows of ``Q`` (the model check)."""
     return jax.vmap(system._M)(Q), jax.vmap(system.U)(Q)
@@ -198,7 +199,7 @@ class MechanicalSystem(eqx.Module):
         if q_samples.shape[1] != self.n:
             raise ModelError(f"configurations must have n = {self.n} entries; got shape {q_samples.shape}.")
         try:
-            Ms, Us = (np.asarray(a) for a in host_call(_values_at, self, jnp.asarray(q_samples)))
+            Ms, Us = (np.asarray(a) for a in _values_at(self, jnp.asarray(q_samples)))
         except (TypeError, ValueError, IndexError, KeyError, AttributeError, ArithmeticError) as exc:
             raise ModelError(
                 f"evaluating M(q) or U(q) failed ({type(exc).__name__}: {exc}). "
@@ -245,35 +246,30 @@ class MechanicalSystem(eqx.Module):
         return self.M_fn(q, self.theta) if self.theta_names else self.M_fn(q)
 
     # --------------------------------------------------------------- energies
-    # On concrete inputs each of these runs as one compiled program (`host_call`), not op by op.
+    # On concrete inputs each of these runs as one compiled program (`host_evaluated`), not op by op.
+    @host_evaluated
     def M(self, q):
         """Mass matrix ``M(q)`` (symmetrized)."""
-        if on_host(self, q):
-            return host_call(MechanicalSystem.M, self, q)
         return sym(self._M(q))
 
+    @host_evaluated
     def Minv(self, q):
         """Inverse mass matrix (Cholesky-based small-matrix kernel)."""
-        if on_host(self, q):
-            return host_call(MechanicalSystem.Minv, self, q)
         return spd_inverse(self.M(q))
 
+    @host_evaluated
     def U(self, q):
         """Potential energy ``U(q)``."""
-        if on_host(self, q):
-            return host_call(MechanicalSystem.U, self, q)
         return self.U_fn(q, self.theta) if self.theta_names else self.U_fn(q)
 
+    @host_evaluated
     def grad_U(self, q):
         """Gradient of the potential (autodiff)."""
-        if on_host(self, q):
-            return host_call(MechanicalSystem.grad_U, self, q)
         return jax.grad(self.U)(q)
 
+    @host_evaluated
     def hess_U(self, q):
         """Hessian of the potential (autodiff)."""
-        if on_host(self, q):
-            return host_call(MechanicalSystem.hess_U, self, q)
         return jax.hessian(self.U)(q)
 
     def D(self, q, p):

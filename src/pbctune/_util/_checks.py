@@ -15,6 +15,13 @@ def is_concrete(*xs) -> bool:
     return not any(isinstance(x, jax.core.Tracer) for x in leaves)
 
 
+def rest_state(q_star, n: int):
+    """The state ``(q*, 0)`` as a length-2n vector (built in numpy when ``q*`` is concrete: no op-by-op dispatch)."""
+    if is_concrete(q_star):
+        return jax.numpy.asarray(np.concatenate([np.asarray(q_star, dtype=np.float64), np.zeros(n)]))
+    return jax.numpy.concatenate([jax.numpy.asarray(q_star), jax.numpy.zeros(n)])
+
+
 def as_gain(K, m: int, name: str, *, definite: str) -> np.ndarray | jax.Array:
     """Turn a gain given as scalar, vector (diagonal) or matrix into an ``m x m`` array.
 

@@ -12,9 +12,9 @@ Soundness of the key
 A saved program is reused only under a key that determines the traced program completely. The key
 is the SHA-256 of a canonical description of everything tracing can see:
 
-* the Python version, the versions of jax, jaxlib, equinox, diffrax, optimistix, lineax and
-  numpy, a hash of every source file of the installed pbctune, the backend and device kind, and
-  the JAX settings that change tracing (x64, matmul precision, dtype promotion, rank promotion);
+* pbctune's version, the Python version, the versions of jax, jaxlib, equinox, diffrax, optimistix,
+  lineax and numpy, a hash of every source file of the installed pbctune, the backend and device
+  kind, and the JAX settings jax.jit itself keys on (its trace context) with equinox's error mode;
 * the function (its module, qualified name and compiled code);
 * the argument tree: every node's type and auxiliary data, every array's shape, dtype and weak
   type, and every static (non-array) value by content, recursively: functions by module,
@@ -22,7 +22,7 @@ is the SHA-256 of a canonical description of everything tracing can see:
   name; `functools.partial` objects by function and arguments; other objects by type and
   attributes; numpy arrays by their bytes.
 
-A value that cannot be described this way (a function or class from outside pbctune and the
+The description is `pbctune._util._program_key.describe`. A value that cannot be described this way (a function or class from outside pbctune and the
 libraries above, such as a user's own model file; an object with hidden state; a cycle) makes the
 call *unkeyable*, and it runs through `equinox.filter_jit` as before. Code outside pbctune is not
 keyable because a user's function may call other user code the key cannot see. A saved file that
@@ -38,44 +38,41 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
-import importlib.metadata
 import os
-import sys
 import tempfile
 import threading
-import types
 from collections import Counter
 from typing import Any, Callable, Optional
 
 import equinox as eqx
 import jax
 import numpy as np
-from jax._src.config import trace_context as _trace_context  # what jax.jit keys on; no public name (jax < 0.10)
 from jax._src.core import trace_state_clean as _trace_state_clean  # no public name; jax is pinned < 0.10
 from jax.core import Tracer
 
 from .._config import OFF_VALUES, cache_dir
 from .._errors import PbcError
+from ._checks import is_concrete
+from ._program_key import SOURCE, Unkeyable, aval, describe, describe_treedef, environment, settings, source_hash
 
-__all__ = ["cached_jit", "host_call", "on_host", "program_folder", "program_stats", "programs_enabled", "PROGRAM_ENV"]
+__all__ = [
+    "cached_jit",
+    "host_call",
+    "host_evaluated",
+    "on_host",
+    "program_folder",
+    "program_stats",
+    "programs_enabled",
+    "PROGRAM_ENV",
+]
 
 #: Environment variable that turns the saved-program layer off (``off``) while the compilation cache stays on.
 PROGRAM_ENV = "PBCTUNE_PROGRAM_CACHE"
-#: Bumped when the key or the file format changes.
-_FORMAT = "pbctune-program-v1"
 _SUFFIX = ".jaxexport"
 _UNSAVABLE = ".unsavable"
-#: Libraries whose functions and classes may appear in a key (their versions are part of it).
-_LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "numpy")
-_KEYABLE_ROOTS = frozenset(("pbctune", *_LIBRARIES, "builtins", "math", "operator", "functools"))
-_MAX_DEPTH = 60
 #: What each call found, per function: ``loaded``, ``exported``, ``unkeyable: why``, ``not exportable: why`` (for
 #: tests and benchmarks).
 STATS: Counter = Counter()
-
-
-class _Unkeyable(Exception):
-    """A value the key cannot describe completely: the call runs without the saved-program layer."""
 
 
 def programs_enabled() -> bool:
@@ -85,7 +82,7 @@ def programs_enabled() -> bool:
 
 def program_folder() -> Optional[str]:
     """The folder of saved programs, or None when the layer is off."""
-    if not programs_enabled() or _SOURCE is None:
+    if not programs_enabled() or SOURCE is None:
         return None
     folder = cache_dir()
     return None if folder is None else os.path.join(folder, "exports")
@@ -106,229 +103,9 @@ def program_stats(folder: Optional[str] = None) -> dict:
     return {"programs": k, "bytes": b}
 
 
-@functools.lru_cache(maxsize=1)
-def _environment() -> tuple:
-    """The part of every key that describes the installation and the JAX settings."""
-    versions = []
-    for name in _LIBRARIES:
-        try:
-            versions.append((name, importlib.metadata.version(name)))
-        except importlib.metadata.PackageNotFoundError:
-            versions.append((name, None))
-    from .._version import __version__
-
-    dev = jax.devices()[0]
-    return (_FORMAT, __version__, sys.version, tuple(versions), _SOURCE, jax.default_backend(), dev.device_kind)
-
-
-def _source_hash() -> Optional[str]:
-    """SHA-256 over the path and content of every ``.py`` file of pbctune (None when there are none)."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    h = hashlib.sha256()
-    count = 0
-    for dirpath, dirnames, files in os.walk(root):
-        dirnames.sort()
-        for f in sorted(files):
-            if f.endswith(".py"):
-                path = os.path.join(dirpath, f)
-                h.update(os.path.relpath(path, root).encode())
-                with open(path, "rb") as fh:
-                    h.update(hashlib.sha256(fh.read()).digest())
-                count += 1
-    return h.hexdigest() if count else None
-
-
-#: The source as this process imported it (hashed at import, a few milliseconds). A file edited later
-#: would give programs traced by the old code the new code's key, so `_write` checks it again and
-#: saves nothing once it differs. Without source files (a zipped or bytecode-only install) the layer is off.
-_SOURCE = _source_hash()
-
-
 def _flag(name: str):
     """A JAX setting, read as an attribute (``jax.config.values`` builds a dict on every read)."""
     return getattr(jax.config, name)
-
-
-def _settings() -> tuple:
-    """The JAX settings that jax.jit's own cache keys on (its trace context), and equinox's error mode."""
-    from equinox import _errors as eqx_errors  # error_if's behaviour is traced into the program
-
-    return (_trace_context(), str(getattr(eqx_errors, "EQX_ON_ERROR", None)))
-
-
-def _root(obj) -> str:
-    mod = getattr(obj, "__module__", None) or ""
-    return mod.split(".", 1)[0]
-
-
-def _const(c) -> Any:
-    if isinstance(c, types.CodeType):
-        return _code_desc(c)
-    if isinstance(c, (tuple, frozenset)):
-        items = tuple(_const(x) for x in c)
-        return (type(c).__name__, items if isinstance(c, tuple) else tuple(sorted(items, key=repr)))
-    if isinstance(c, float):
-        return ("f", c.hex())
-    return (type(c).__name__, repr(c))
-
-
-def _code_desc(code: types.CodeType) -> tuple:
-    """Compiled code by content (`marshal` output depends on reference counts, so it differs between processes)."""
-    return (
-        code.co_qualname,
-        code.co_firstlineno,
-        code.co_code,
-        tuple(_const(c) for c in code.co_consts),
-        code.co_names,
-        code.co_varnames,
-        code.co_freevars,
-        code.co_cellvars,
-        code.co_argcount,
-        code.co_kwonlyargcount,
-        code.co_flags,
-    )
-
-
-def _code(code: types.CodeType) -> str:
-    return hashlib.sha256(repr(_code_desc(code)).encode()).hexdigest()
-
-
-_SCALARS = (type(None), bool, int, str, bytes, complex)
-
-
-def _canon(v, depth: int = 0, seen: Optional[set] = None) -> Any:  # noqa: C901 - one case per kind of value
-    """A hashable, process-independent description of ``v`` (raises `_Unkeyable`)."""
-    if depth > _MAX_DEPTH:
-        raise _Unkeyable("too deep")
-    seen = set() if seen is None else seen
-    if isinstance(v, (np.ndarray, np.generic, jax.Array)):  # before float: np.float64 is a float
-        try:
-            a = np.asarray(v)
-        except TypeError as exc:  # e.g. PRNG key arrays
-            raise _Unkeyable(f"array {type(v).__name__}") from exc
-        if a.dtype == object:
-            raise _Unkeyable("object array")
-        weak = bool(getattr(v, "weak_type", False))
-        digest = hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
-        return ("a", type(v).__name__, a.dtype.str, a.dtype.name, a.shape, weak, digest)
-    if type(v) is float:
-        return ("f", v.hex())
-    if type(v) in _SCALARS:
-        return (type(v).__name__, v)
-    if isinstance(v, (float, *_SCALARS)):  # a subclass (an IntEnum, a named float): its class and value
-        return ("sub", _canon(type(v), depth + 1, seen), repr(v))
-    if isinstance(v, np.dtype):
-        return ("dtype", v.str, v.name)
-    if isinstance(v, slice):
-        return ("slice", _canon((v.start, v.stop, v.step), depth + 1, seen))
-    if isinstance(v, range):
-        return ("range", v.start, v.stop, v.step)
-    if id(v) in seen:
-        raise _Unkeyable("cycle")
-    seen = seen | {id(v)}
-    d = depth + 1
-    if type(v) in (tuple, list):
-        return (type(v).__name__, tuple(_canon(x, d, seen) for x in v))
-    if isinstance(v, tuple) and hasattr(v, "_fields"):  # a named tuple: its class and fields
-        return ("namedtuple", _canon(type(v), d, seen), tuple(_canon(x, d, seen) for x in v))
-    if isinstance(v, (tuple, list)):
-        raise _Unkeyable(f"sequence {type(v).__qualname__}")
-    if isinstance(v, dict):  # in insertion order: a trace may iterate over it
-        if type(v) is not dict:
-            raise _Unkeyable(f"mapping {type(v).__qualname__}")
-        return ("dict", tuple((_canon(k, d, seen), _canon(x, d, seen)) for k, x in v.items()))
-    if isinstance(v, (set, frozenset)):  # iteration order of strings differs between processes
-        raise _Unkeyable("a set")
-    if isinstance(v, type):
-        if _root(v) not in _KEYABLE_ROOTS:
-            raise _Unkeyable(f"class {v!r}")
-        return ("type", v.__module__, v.__qualname__)
-    if isinstance(v, types.FunctionType):
-        return _canon_function(v, d, seen)
-    if isinstance(v, types.MethodType):
-        return ("method", _canon(v.__func__, d, seen), _canon(v.__self__, d, seen))
-    if isinstance(v, functools.partial):
-        return ("partial", _canon(v.func, d, seen), _canon(v.args, d, seen), _canon(v.keywords, d, seen))
-    if isinstance(v, (types.BuiltinFunctionType, np.ufunc)):
-        if _root(v) not in _KEYABLE_ROOTS and not isinstance(v, np.ufunc):
-            raise _Unkeyable(f"builtin {v!r}")
-        return ("builtin", getattr(v, "__module__", None), getattr(v, "__qualname__", v.__name__))
-    if isinstance(v, types.ModuleType):
-        if _root(v) not in _KEYABLE_ROOTS and v.__name__.split(".", 1)[0] not in _KEYABLE_ROOTS:
-            raise _Unkeyable(f"module {v.__name__}")
-        return ("module", v.__name__)
-    wrapped = getattr(v, "__wrapped__", None)
-    if wrapped is not None and _root(type(v)) in _KEYABLE_ROOTS:  # jax.jit, jax.custom_jvp and friends
-        try:  # a custom_jvp's rule and the like live beside __wrapped__
-            # custom_jvp's fun, jvp and nondiff_argnums; not __wrapped__, __doc__ or jit's private _jit_info
-            rest = {k: x for k, x in vars(v).items() if not k.startswith("_")}
-        except TypeError:  # a C object (jax.jit's PjitFunction): its options do not change the traced program
-            rest = {}
-        return ("wrapped", type(v).__module__, type(v).__qualname__, _canon(wrapped, d, seen), _canon(rest, d, seen))
-    return _canon_object(v, d, seen)
-
-
-def _canon_function(f: types.FunctionType, d: int, seen: set) -> tuple:
-    if _root(f) not in _KEYABLE_ROOTS:
-        raise _Unkeyable(f"function {f.__module__}.{f.__qualname__} is not part of pbctune or its pinned libraries")
-    cells = []
-    for c in f.__closure__ or ():
-        try:
-            contents = c.cell_contents
-        except ValueError:  # an empty cell
-            cells.append(("empty",))
-            continue
-        cells.append(_canon(contents, d, seen))
-    glob = []
-    g = f.__globals__
-    for name in f.__code__.co_names:  # plain-data globals; code, classes and modules are covered by the versions
-        if name not in g:
-            continue
-        x = g[name]
-        if isinstance(x, (float, *_SCALARS, np.ndarray, np.generic)) or (
-            isinstance(x, tuple) and all(isinstance(y, (float, *_SCALARS)) for y in x)
-        ):
-            glob.append((name, _canon(x, d, seen)))
-    return (
-        "fn",
-        f.__module__,
-        f.__qualname__,
-        _code(f.__code__),
-        tuple(cells),
-        _canon(f.__defaults__, d, seen),
-        _canon(f.__kwdefaults__, d, seen),
-        tuple(glob),
-    )
-
-
-def _canon_object(v, d: int, seen: set) -> tuple:
-    cls = type(v)
-    if _root(cls) not in _KEYABLE_ROOTS:
-        raise _Unkeyable(f"object of class {cls.__module__}.{cls.__qualname__}")
-    state = []
-    if hasattr(v, "__dict__"):
-        state.append(("dict", _canon(dict(vars(v)), d, seen)))
-    slots = [s for c in cls.__mro__ for s in getattr(c, "__slots__", ()) if s not in ("__dict__", "__weakref__")]
-    for s in slots:
-        state.append((s, _canon(getattr(v, s, None), d, seen)))
-    python_slots = any("__slots__" in vars(c) for c in cls.__mro__ if c is not object)
-    if not hasattr(v, "__dict__") and not python_slots:
-        # instances of a Python class have a __dict__ or declared slots: this is a C type (slice,
-        # itemgetter, method-wrapper, iterators, ...), whose state the key cannot see
-        raise _Unkeyable(f"object of class {cls.__qualname__} has state the key cannot see")
-    return ("obj", cls.__module__, cls.__qualname__, tuple(state))
-
-
-def _canon_treedef(t) -> tuple:
-    data = t.node_data()
-    if data is None:
-        return ("*",)
-    typ, aux = data
-    return (_canon(typ), _canon(aux), tuple(_canon_treedef(c) for c in t.children()))
-
-
-def _aval(x) -> tuple:
-    return (tuple(np.shape(x)), np.dtype(x.dtype).str, bool(getattr(x, "weak_type", False)))
 
 
 def _tracing() -> bool:
@@ -343,15 +120,7 @@ def _tracing() -> bool:
 _ARRAYS = (np.ndarray, np.generic, jax.Array)  # what equinox.filter_jit traces (equinox.is_array); Tracers too
 
 
-class _Program:
-    """One saved or traced program: the call that takes the array leaves."""
-
-    __slots__ = ("call",)
-
-    def __init__(self, call: Callable):
-        self.call = call
-
-
+#: Memo value of a call the layer does not serve (unkeyable or unsavable): it runs through filter_jit.
 _NOT_EXPORTABLE = object()
 
 
@@ -366,9 +135,6 @@ class _CachedJit:
         self.memo: dict = {}
         self.lock = threading.RLock()
         functools.update_wrapper(self, fun)
-
-    def __get__(self, obj, objtype=None):  # pragma: no cover - only module-level functions are decorated
-        return self if obj is None else functools.partial(self, obj)
 
     def __call__(self, *args, **kwargs):
         folder = program_folder()
@@ -387,7 +153,7 @@ class _CachedJit:
                 static.append((i, type(x), x))
         static = tuple(static)
         try:
-            mkey = (treedef, static, tuple(fast), folder, _settings())
+            mkey = (treedef, static, tuple(fast), folder, settings())
             prog = self.memo.get(mkey)
         except TypeError:  # an unhashable static value: filter_jit says why
             return self.jitted(*args, **kwargs)
@@ -395,25 +161,25 @@ class _CachedJit:
             with self.lock:
                 prog = self.memo.get(mkey)
                 if prog is None:
-                    avals = tuple(_aval(x) for x in arrays)
+                    avals = tuple(aval(x) for x in arrays)
                     prog = self._load_or_export(folder, treedef, leaves, dyn, static, avals)
                     self.memo[mkey] = prog
-        if not isinstance(prog, _Program):  # _NOT_EXPORTABLE
+        if prog is _NOT_EXPORTABLE:
             return self.jitted(*args, **kwargs)
-        return prog.call(*arrays)
+        return prog(*arrays)
 
     def _key(self, treedef, static, avals) -> Optional[str]:
         try:
             desc = (
-                _environment(),
-                _settings(),
-                _canon(self.fun),
-                _canon_treedef(treedef),
-                tuple((i, _canon(x)) for i, _, x in static),
+                environment(),
+                settings(),
+                describe(self.fun),
+                describe_treedef(treedef),
+                tuple((i, describe(x)) for i, _, x in static),
                 avals,
                 self.checks_as_nan,
             )
-        except _Unkeyable as exc:
+        except Unkeyable as exc:
             STATS[f"{self.name} unkeyable: {exc}"] += 1
             return None
         return hashlib.sha256(repr(desc).encode()).hexdigest()
@@ -437,7 +203,7 @@ class _CachedJit:
                 return _NOT_EXPORTABLE
             _write(folder, path, exp)
             STATS[f"{self.name} exported"] += 1
-        return _Program(jax.jit(exp.call))
+        return jax.jit(exp.call)
 
     def _export(self, treedef, leaves, dyn):
         fun = self.fun
@@ -500,7 +266,7 @@ def _read(path: str):
 
 def _write(folder: str, path: str, exp) -> None:
     """Write atomically (a temporary file in the same folder, then a rename); a failure only costs the warm start."""
-    if _source_hash() != _SOURCE:  # pbctune's files changed since this process imported them
+    if source_hash() != SOURCE:  # pbctune's files changed since this process imported them
         return
     try:
         os.makedirs(folder, exist_ok=True)
@@ -578,9 +344,7 @@ _HOST = threading.local()
 
 def on_host(*xs) -> bool:
     """True outside every trace, with ``xs`` concrete and no `host_call` running: a method may use `host_call`."""
-    if getattr(_HOST, "depth", 0) or _tracing():
-        return False
-    return not any(isinstance(x, Tracer) for x in jax.tree_util.tree_leaves(xs))
+    return not getattr(_HOST, "depth", 0) and not _tracing() and is_concrete(*xs)
 
 
 def host_call(f: Callable, *args):
@@ -596,3 +360,18 @@ def host_call(f: Callable, *args):
         return _host(f, *args)
     finally:
         _HOST.depth -= 1
+
+
+def host_evaluated(fun: Callable) -> Callable:
+    """Decorator: on concrete inputs outside any trace, ``fun(*args)`` runs as one `host_call`.
+
+    Inside a trace (or inside the `host_call` itself) ``fun`` runs as written, so it stays traceable.
+    """
+
+    @functools.wraps(fun)
+    def wrapper(*args):
+        if on_host(*args):
+            return host_call(fun, *args)
+        return fun(*args)
+
+    return wrapper
