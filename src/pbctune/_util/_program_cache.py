@@ -164,7 +164,7 @@ class _CachedJit:
                     avals = tuple(aval(x) for x in arrays)
                     prog = self._load_or_export(folder, treedef, leaves, dyn, static, avals)
                     self.memo[mkey] = prog
-        if prog is _NOT_EXPORTABLE:
+        if not callable(prog):  # _NOT_EXPORTABLE
             return self.jitted(*args, **kwargs)
         return prog(*arrays)
 
