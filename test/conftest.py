@@ -222,3 +222,19 @@ def package_S_Sdot(fam, theta, X_orig):
         return H + C @ theta, Hd + Cd @ theta
 
     return (np.asarray(a) for a in jax.jit(jax.vmap(one))(jnp.asarray(X_orig)))
+
+
+def dense_grid_agrees(cl, fam, region, pf, alpha, level, points):
+    """A ``points x points`` grid of a 2-state region with the package's own S and Sdot (formula (8)): no
+    state of {S <= c} violates the proven rate ``alpha`` or the envelope ``k1 |z|^2 <= S <= k2 |z|^2``."""
+    assert pf.k1 > 0 and pf.k2 >= pf.k1
+    h = region.half_widths(1)
+    g = np.linspace(-1, 1, points)
+    Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
+    S, Sd = package_S_Sdot(fam, np.array([PEND_EPS]), np.asarray(cl.x_star) + Z)
+    inside = S <= level
+    assert inside.sum() > 1000
+    assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
+    r2 = np.sum(Z**2, axis=1)
+    nz = inside & (r2 > 0)
+    assert np.all(S[nz] >= pf.k1 * r2[nz] * (1 - 1e-9)) and np.all(S[nz] <= pf.k2 * r2[nz] * (1 + 1e-9))

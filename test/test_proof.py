@@ -9,7 +9,7 @@ import pbctune as pb
 from conftest import PEND_EPS as EPS
 from conftest import PEND_LEVEL as LEVEL
 from conftest import PEND_SHARP as SHARP
-from conftest import package_S_Sdot, pendulum_proof_setup
+from conftest import dense_grid_agrees, package_S_Sdot, pendulum_proof_setup
 from pbctune._certify._proof import _prover, prove_claim, prove_rate
 from pbctune._rigorous import MpmathIVBackend, evaluate
 from pbctune._rigorous._psd import eig_lower_interval
@@ -51,17 +51,7 @@ def test_pendulum_claim_proven_and_dense_grid_agrees(pend):
     pf = prove_claim(cl, (fam, [EPS]), region, alpha, level, budget_s=120)
     assert pf.status == "proven", pf.to_dict()
     assert pf.k1 > 0 and pf.k2 >= pf.k1 and pf.parts["(a) faces"] == "proven"
-    # dense grid of the region with the package's own S and Sdot (formula (8)): no violation in {S <= c}
-    h = region.half_widths(1)
-    g = np.linspace(-1, 1, 301)
-    Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
-    S, Sd = package_S_Sdot(fam, np.array([EPS]), np.asarray(cl.x_star) + Z)
-    inside = S <= level
-    assert inside.sum() > 1000
-    assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
-    r2 = np.sum(Z**2, axis=1)
-    nz = inside & (r2 > 0)
-    assert np.all(S[nz] >= pf.k1 * r2[nz] * (1 - 1e-9)) and np.all(S[nz] <= pf.k2 * r2[nz] * (1 + 1e-9))
+    dense_grid_agrees(cl, fam, region, pf, alpha, level, 301)
     # a second arithmetic re-checks a sample of the leaves (all near-equilibrium leaves among them)
     lo, hi, kinds = pf.leaves
     pr = _prover(cl, fam, np.array([EPS]), region)

@@ -10,7 +10,7 @@ import pbctune as pb
 from conftest import PEND_EPS as EPS
 from conftest import PEND_LEVEL as LEVEL
 from conftest import PEND_SHARP as SHARP
-from conftest import package_S_Sdot, pendulum_proof_setup
+from conftest import dense_grid_agrees, pendulum_proof_setup
 from pbctune._certify._proof import _session, prove_claim, prove_rate
 from pbctune._rigorous import MpmathIVBackend
 from pbctune._rigorous._psd import _pow2_scale, psd_scaled, psd_scaled_arb
@@ -28,7 +28,7 @@ def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
     pf = prove_claim(cl, (fam, [EPS]), region, alpha, level, budget_s=120, method="split")
     assert pf.status == "proven", pf.to_dict()
     assert "q-boxes" in pf.arithmetic
-    _dense_grid_agrees(cl, fam, region, pf, alpha, level)
+    dense_grid_agrees(cl, fam, region, pf, alpha, level, 401)
     # every leaf re-screened from enclosures in a second arithmetic (mpmath iv), with the p bounds the prover
     # derives for these leaves (numpy), which are the proof's own
     lo, hi, kinds = pf.leaves
@@ -38,21 +38,6 @@ def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
     E = pr.enclose(lo, hi, bk_cls=MpmathIVBackend, P=pr.enclose(lo, hi)["P"])
     sc = pr.screen(E, alpha, sess.k1_floor)
     assert np.all(sc["ok"]), (kinds[~sc["ok"]], lo[~sc["ok"]])
-
-
-def _dense_grid_agrees(cl, fam, region, pf, alpha, level):
-    """A 401 x 401 grid of the region: no state of {S <= c} violates the rate or the envelope (k1, k2)."""
-    assert pf.k1 > 0 and pf.k2 >= pf.k1
-    h = region.half_widths(1)
-    g = np.linspace(-1, 1, 401)
-    Z = np.stack(np.meshgrid(g * h[0], g * h[1]), -1).reshape(-1, 2)
-    S, Sd = package_S_Sdot(fam, np.array([EPS]), np.asarray(cl.x_star) + Z)
-    inside = S <= level
-    assert inside.sum() > 1000
-    assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 1e-15)
-    r2 = np.sum(Z**2, axis=1)
-    nz = inside & (r2 > 0)
-    assert np.all(S[nz] >= pf.k1 * r2[nz] * (1 - 1e-9)) and np.all(S[nz] <= pf.k2 * r2[nz] * (1 + 1e-9))
 
 
 def test_split_p_bounds_contain_the_sublevel_set(pend):
@@ -105,7 +90,7 @@ def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
     )
     assert pf.status == "proven"
     assert 0.8 * SHARP <= pf.proven_rate <= SHARP <= pb.local_rate(cl)
-    _dense_grid_agrees(cl, fam, region, pf, pf.proven_rate, pf.level)  # the proven rate attacked too
+    dense_grid_agrees(cl, fam, region, pf, pf.proven_rate, pf.level, 401)  # the proven rate attacked too
 
 
 def test_unknown_method_is_refused(pend):
