@@ -179,7 +179,7 @@ def test_reproduce_refuses_incomplete_and_complete_folders(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     _refused(["reproduce", "--out", str(tmp_path)], "INCOMPLETE")
     # a complete run (manifest matching its files) is reported as such
-    _io.write_manifest(tmp_path, "run-1", command="t", version="0", inputs={}, files=["rates.json"])
+    _io.write_manifest(tmp_path, "run-1", command="t", version="0", inputs={}, files=[str(tmp_path / "rates.json")])
     assert _io.folder_state(tmp_path, pb._paper._reproduce.outputs()) == ("complete", "run-1")
     _refused(["reproduce", "--out", str(tmp_path)], "complete earlier run (run-1)")
     # a file changed after the manifest: incomplete again
@@ -188,7 +188,7 @@ def test_reproduce_refuses_incomplete_and_complete_folders(tmp_path):
     assert state == "incomplete" and "rates.json changed" in detail
     # a figure of another run beside a manifest that does not list it
     (tmp_path / "joints.png").write_bytes(b"x")
-    _io.write_manifest(tmp_path, "run-2", command="t", version="0", inputs={}, files=["rates.json"])
+    _io.write_manifest(tmp_path, "run-2", command="t", version="0", inputs={}, files=[str(tmp_path / "rates.json")])
     assert _io.folder_state(tmp_path, pb._paper._reproduce.outputs())[0] == "incomplete"
     with pytest.raises(OutputError, match="INCOMPLETE"):
         pb.reproduce(tmp_path, progress=False)

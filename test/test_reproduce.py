@@ -46,8 +46,16 @@ def _main(argv):
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    rc, stdout, stderr = _main(["reproduce", "--out", str(out), *SAMPLES])
+    # run as a user does: from a working folder, with --out relative to it (the default,
+    # ./pbctune-out, is relative too)
+    work = tmp_path_factory.mktemp("reproduce")
+    out = work / "pbctune-out"
+    cwd = os.getcwd()
+    os.chdir(work)
+    try:
+        rc, stdout, stderr = _main(["reproduce", "--out", "pbctune-out", *SAMPLES])
+    finally:
+        os.chdir(cwd)
     assert rc == 0, stderr
     rates = json.loads((out / "rates.json").read_text())
     claims = json.loads((out / "claims.json").read_text())

@@ -452,11 +452,13 @@ def outputs() -> tuple:
 def _check_out_dir(out_dir, force):
     """The output folder, checked before any computation (see `reproduce`'s ``force``)."""
     path = check_output_dir(out_dir, "out_dir", force=True)
+    # absolute from here on: the files written, the manifest and the result all name one folder,
+    # whatever the working directory is later
     if not os.path.isdir(path):
-        return path
+        return os.path.abspath(path)
     state, detail = folder_state(path, outputs())
     if state == "empty" or force:
-        return path
+        return os.path.abspath(path)
     if state == "complete":
         raise OutputError(
             f"out_dir: {path!r} holds a complete earlier run ({detail}); replace it with --force (force=True), "

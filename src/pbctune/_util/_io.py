@@ -167,13 +167,18 @@ def write_manifest(
 ) -> str:
     """Write ``manifest.json`` (last, atomically): run id, version, inputs, files with size and SHA-256.
 
-    ``files`` are paths inside ``out_dir`` (absolute or relative); the manifest lists them by name.
+    ``files`` are the paths the files were written to (absolute, or relative to the current
+    directory, as ``out_dir`` may be), each inside ``out_dir``; the manifest lists them by their
+    names relative to ``out_dir``.
     """
     out_dir = os.fspath(out_dir)
+    root = os.path.abspath(out_dir)
     entries = {}
     for f in files:
-        full = f if os.path.isabs(f) else os.path.join(out_dir, f)
-        name = os.path.relpath(full, out_dir)
+        full = os.path.abspath(f)
+        name = os.path.relpath(full, root)
+        if name == os.curdir or name.split(os.sep)[0] == os.pardir:
+            raise ValueError(f"write_manifest: {f!r} is not a file inside {out_dir!r}")
         entries[name] = {"sha256": sha256_of(full), "bytes": os.path.getsize(full)}
     doc = {
         "run_id": run_id,
