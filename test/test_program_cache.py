@@ -146,6 +146,94 @@ def test_a_damaged_file_is_removed_and_traced_again(folder):
     assert (folder / name).read_bytes() != b"not a program"
 
 
+def _executables(folder):
+    return sorted(f for f in os.listdir(folder) if f.endswith(".xlaexe"))
+
+
+def test_the_compiled_executable_is_saved_per_cpu_and_loaded(folder, monkeypatch):
+    """A second process neither traces nor lowers: it loads the executable compiled for its CPU."""
+    fun = functools.partial(jnp.multiply, np.array([2.0, -3.0]))
+    x = np.array([1.5, 4.0])
+    first = np.asarray(pc.cached_jit(fun)(x))
+    (exe,) = _executables(folder)
+    (saved,) = _saved(folder)
+    assert exe == saved.removesuffix(".jaxexport") + f"-{pc.cpu_fingerprint()}.xlaexe"
+    pc.STATS.clear()
+    again = np.asarray(pc.cached_jit(fun)(x))
+    assert any("executable loaded" in k for k in pc.STATS)
+    np.testing.assert_array_equal(first, again)
+    np.testing.assert_array_equal(first, [3.0, -12.0])
+    # another CPU: the executable is not used; the exported program is compiled (where the persistent
+    # cache has its compilation, nothing is saved: XLA re-serializes such executables without their code)
+    monkeypatch.setattr(pc, "cpu_fingerprint", lambda: "0" * 16)
+    pc.STATS.clear()
+    np.testing.assert_array_equal(np.asarray(pc.cached_jit(fun)(x)), first)
+    assert not any("executable loaded" in k for k in pc.STATS) and any(k.endswith(" loaded") for k in pc.STATS)
+    saved_for_other = [f for f in _executables(folder) if f != exe]
+    assert len(saved_for_other) == (0 if any("persistent cache" in k for k in pc.STATS) else 1)
+    # a damaged executable is removed, and the exported program runs instead
+    (folder / exe).write_bytes(b"not an executable")
+    monkeypatch.undo()
+    monkeypatch.setattr(pc, "program_folder", lambda: str(folder))
+    pc.STATS.clear()
+    np.testing.assert_array_equal(np.asarray(pc.cached_jit(fun)(x)), first)
+    assert not any("executable loaded" in k for k in pc.STATS)
+    assert not (folder / exe).exists() or (folder / exe).read_bytes() != b"not an executable"
+
+
+_RESAVE_CHILD = """
+import functools, sys, jax, numpy as np
+import pbctune
+from pbctune._util import _program_cache as pc
+if sys.argv[1] == "unguarded":  # what the layer would do without its check: re-serialize a cache hit
+    jax.monitoring.unregister_event_listener(pc._on_event)
+x = np.linspace(0.0, 1.0, 16)
+y = pc.cached_jit(functools.partial(jax.numpy.convolve, x))(np.sin(x))  # library code: keyable
+print(repr(np.asarray(y).tolist()))
+import re
+states = "executable not saved|executable failed|executable loaded|exported|loaded|unkeyable|not exportable"
+print(sorted(re.search(rf" ({states})(:|$)", k).group(1) for k in pc.STATS))
+"""
+
+
+def test_no_executable_is_saved_from_the_persistent_cache_and_a_broken_one_is_replaced(tmp_path):
+    """XLA:CPU re-serializes an executable read from the persistent cache without its code; calling it
+    then fails (``NOT_FOUND: Function ... not found``). The layer saves only fresh compilations, and an
+    executable that fails on its first call is deleted and the exported program runs instead.
+    """
+    env = {**os.environ, "PBCTUNE_CACHE_DIR": str(tmp_path)}
+    folder = tmp_path / "exports"
+
+    def child(mode="guarded"):
+        out = subprocess.run(
+            [sys.executable, "-c", _RESAVE_CHILD, mode], capture_output=True, text=True, env=env, check=True
+        ).stdout.splitlines()
+        return out[0], eval(out[1])  # noqa: S307 - our own child's printed list
+
+    x = np.linspace(0.0, 1.0, 16)
+    numbers, stats = child()  # fresh: exported, compiled and saved
+    assert stats == ["exported"] and len(_executables(folder)) == 1
+    np.testing.assert_allclose(eval(numbers), np.convolve(x, np.sin(x)), rtol=1e-13, atol=1e-15)  # noqa: S307
+    for f in _executables(folder):
+        os.remove(folder / f)
+    numbers2, stats = child()  # the compilation comes from the persistent cache: not saved
+    assert stats == ["executable not saved", "loaded"] and not _executables(folder)
+    assert numbers2 == numbers
+    numbers3, stats = child("unguarded")  # saved anyway, as the layer must not
+    assert stats == ["loaded"] and len(_executables(folder)) == 1 and numbers3 == numbers
+    numbers4, stats = child()  # loaded: if it fails, it is deleted and the exported program gives the numbers
+    assert numbers4 == numbers
+    if "executable failed" in stats:
+        assert stats == ["executable failed", "executable loaded", "loaded"] and not _executables(folder)
+    else:  # an XLA that re-serializes cache hits with their code
+        assert stats == ["executable loaded", "loaded"]
+
+
+def test_the_cpu_fingerprint_is_stable_and_short():
+    assert pc.cpu_fingerprint() == pc.cpu_fingerprint.__wrapped__()
+    assert len(pc.cpu_fingerprint()) == 16 and int(pc.cpu_fingerprint(), 16) >= 0
+
+
 def test_off_switch(monkeypatch):
     monkeypatch.setenv(pc.PROGRAM_ENV, "off")
     assert pc.program_folder() is None
@@ -166,7 +254,7 @@ print(pc._CachedJit(_eval_field.fun, False)._key(treedef, static, tuple(pk.aval(
 A = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
 x = pc.cached_jit(jax.numpy.linalg.solve)(A, np.ones(3))  # a LAPACK call in a saved program
 assert np.allclose(A @ np.asarray(x), 1.0)
-print(sorted(k.split()[-1] for k in pc.STATS))
+print(sorted(k.split(" ", 1)[1] for k in pc.STATS))
 """
 
 
@@ -192,7 +280,8 @@ def test_the_same_program_has_the_same_key_in_another_process(tmp_path):
     keys = [r.split("\n")[0].strip() for r in runs]
     first, second = (eval(r.split("\n")[1]) for r in runs)  # noqa: S307 - our own child's printed list
     assert first and set(first) == {"exported"}  # the model check, the loop's offset and the solve
-    assert second == ["loaded"] * len(first)
+    # the exported program and, for this CPU, its compiled executable
+    assert second == ["executable loaded"] * len(first) + ["loaded"] * len(first)
     mine = _key(_eval_field.fun, _field(), np.zeros((4, 2)))
     assert mine is not None and keys == [mine, mine]
 

@@ -4,8 +4,10 @@ JAX's persistent compilation cache (`pbctune._config`) saves XLA's compilation, 
 process still *traces* each program in Python before it can look the compilation up, and tracing
 is most of a warm run (a warm ``pbctune certify --model pera`` spent about 85 % of its time there).
 `cached_jit` replaces `equinox.filter_jit` where a program is called from outside any trace: the
-first process exports the traced program (StableHLO) to ``<cache folder>/exports``; later
-processes deserialize it and call it, and XLA's compilation comes from the persistent cache.
+first process exports the traced program (StableHLO) to ``<cache folder>/exports`` and saves its
+compiled executable beside it; later processes load the executable and call it, so they neither
+trace nor lower nor look the compilation up. Where no executable is saved for this machine's CPU,
+the exported program is lowered and its compilation comes from the persistent cache.
 
 Soundness of the key
 --------------------
@@ -29,6 +31,11 @@ keyable because a user's function may call other user code the key cannot see. A
 cannot be read is deleted and the program traced again. Programs that jax.export cannot save
 (host callbacks, outputs that are not arrays) also run through `equinox.filter_jit`.
 
+Executables hold machine code, so their file name adds a fingerprint of the CPU (its model and
+feature flags) to the key: a cache folder shared by several machines never hands one machine code
+compiled for another. They are read with `jax.experimental.serialize_executable`, which unpickles
+them; the folder is the user's own, as for JAX's compilation cache.
+
 The cache is off with the compilation cache (``PBCTUNE_CACHE_DIR=off``), and
 ``PBCTUNE_PROGRAM_CACHE=off`` turns off this layer alone.
 """
@@ -39,6 +46,7 @@ import contextlib
 import functools
 import hashlib
 import os
+import platform
 import tempfile
 import threading
 from collections import Counter
@@ -69,6 +77,7 @@ __all__ = [
 #: Environment variable that turns the saved-program layer off (``off``) while the compilation cache stays on.
 PROGRAM_ENV = "PBCTUNE_PROGRAM_CACHE"
 _SUFFIX = ".jaxexport"
+_EXECUTABLE = ".xlaexe"
 _UNSAVABLE = ".unsavable"
 #: What each call found, per function: ``loaded``, ``exported``, ``unkeyable: why``, ``not exportable: why`` (for
 #: tests and benchmarks).
@@ -201,9 +210,40 @@ class _CachedJit:
             if exp is None:
                 _write(folder, marker, None)
                 return _NOT_EXPORTABLE
-            _write(folder, path, exp)
+            _write(folder, path, exp.serialize())
             STATS[f"{self.name} exported"] += 1
-        return jax.jit(exp.call)
+        return self._executable(folder, key, exp)
+
+    def _executable(self, folder, key, exp):
+        """``exp`` as a callable: its saved executable for this CPU, or compiled now and saved."""
+        n_out = exp.out_tree.num_leaves
+        trees = (jax.tree_util.tree_structure((tuple(range(len(exp.in_avals))), {})), _list_tree(n_out))
+        path = os.path.join(folder, f"{key}-{cpu_fingerprint()}{_EXECUTABLE}")
+        compiled = _read_executable(path, *trees)
+        if compiled is not None:
+            STATS[f"{self.name} executable loaded"] += 1
+            return _Loaded(self.name, exp, compiled, path)
+        specs = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in exp.in_avals]
+        try:
+            _COMPILE.hit = False
+            # named after the key, so that the persistent cache holds this program under this key alone
+            compiled = jax.jit(_leaves_of(exp.call, f"pbctune_{key[:24]}")).lower(*specs).compile()
+            if _COMPILE.hit or key in _FROM_CACHE:
+                # XLA:CPU re-serializes an executable read from the persistent cache without its code
+                # (it then fails with "Function ... not found" when called): save only fresh compilations.
+                # A second compilation in this process may come from JAX's in-memory cache: remember the key.
+                _FROM_CACHE.add(key)
+                raise ValueError("its compilation came from the persistent cache")
+            from jax.experimental.serialize_executable import serialize
+
+            payload, in_tree, out_tree = serialize(compiled)
+            if (in_tree, out_tree) != trees:
+                raise ValueError(f"unexpected trees {in_tree}, {out_tree}")
+        except Exception as exc:  # noqa: BLE001 - not saved: this process and the next lower the exported program
+            STATS[f"{self.name} executable not saved: {type(exc).__name__}: {str(exc)[:200]}"] += 1
+            return jax.jit(exp.call)
+        _write(folder, path, payload)
+        return _Loaded(self.name, exp, compiled, None)
 
     def _export(self, treedef, leaves, dyn):
         fun = self.fun
@@ -248,6 +288,104 @@ def _prepare_linalg() -> None:
     jax.jit(jax.numpy.linalg.cholesky).lower(np.eye(2))
 
 
+def _leaves_of(call: Callable, name: str) -> Callable:
+    """``call``'s outputs as a flat list, in a function of the given name (the compiled module's name)."""
+
+    def leaves(*arrays):
+        return jax.tree_util.tree_leaves(call(*arrays))
+
+    leaves.__name__ = leaves.__qualname__ = name
+    return leaves
+
+
+class _Loaded:
+    """A compiled executable of an exported program, called with the program's flat arguments.
+
+    An executable read from a file that fails on its first call (XLA raised ``NOT_FOUND: Function ...
+    not found`` for executables re-serialized from the persistent cache) is deleted, and the exported
+    program is lowered and compiled instead; the call is repeated, so a genuine error still surfaces.
+    """
+
+    def __init__(self, name: str, exp, compiled, path: Optional[str]):
+        self.name, self.exp, self.compiled, self.path = name, exp, compiled, path
+
+    def __call__(self, *arrays):
+        try:
+            out = self.compiled(*arrays)
+        except jax.errors.JaxRuntimeError as exc:
+            if self.path is None:
+                raise
+            STATS[f"{self.name} executable failed: {str(exc)[:200]}"] += 1
+            try:
+                os.remove(self.path)
+            except OSError:
+                pass
+            self.path, fallback = None, jax.jit(self.exp.call)
+            self.compiled = lambda *a: jax.tree_util.tree_leaves(fallback(*a))
+            out = self.compiled(*arrays)
+        self.path = None  # it ran: later errors are the program's own
+        return jax.tree_util.tree_unflatten(self.exp.out_tree, out)
+
+
+#: Per thread: whether the compilation in progress was read from the persistent cache.
+_COMPILE = threading.local()
+#: Keys whose compilation this process read from the persistent cache.
+_FROM_CACHE: set = set()
+
+
+def _on_event(event: str, **kwargs) -> None:
+    if event == "/jax/compilation_cache/cache_hits":
+        _COMPILE.hit = True
+
+
+jax.monitoring.register_event_listener(_on_event)
+
+
+def _list_tree(n: int):
+    return jax.tree_util.tree_structure(list(range(n)))
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_fingerprint() -> str:
+    """A short hash of this machine's CPU: architecture, model name and feature flags.
+
+    Part of a saved executable's file name, since XLA compiles for the host's instruction set.
+    """
+    parts = [platform.system(), platform.machine(), platform.processor()]
+    try:
+        with open("/proc/cpuinfo") as fh:
+            seen = set()
+            for line in fh:
+                name, _, value = line.partition(":")
+                name = name.strip()
+                if name in ("vendor_id", "model name", "flags", "Features", "CPU implementer", "CPU part"):
+                    if name not in seen:
+                        seen.add(name)
+                        parts.append(f"{name}={value.strip()}")
+    except OSError:
+        pass
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+
+
+def _read_executable(path: str, in_tree, out_tree):
+    try:
+        with open(path, "rb") as fh:
+            blob = fh.read()
+    except OSError:
+        return None
+    try:
+        from jax.experimental.serialize_executable import deserialize_and_load
+
+        _prepare_linalg()
+        return deserialize_and_load(blob, in_tree, out_tree)
+    except Exception:  # noqa: BLE001 - a damaged file: remove it and compile again
+        try:
+            os.remove(path)
+        except OSError:
+            pass
+        return None
+
+
 def _read(path: str):
     try:
         with open(path, "rb") as fh:
@@ -264,7 +402,7 @@ def _read(path: str):
         return None
 
 
-def _write(folder: str, path: str, exp) -> None:
+def _write(folder: str, path: str, blob: Optional[bytes | bytearray]) -> None:
     """Write atomically (a temporary file in the same folder, then a rename); a failure only costs the warm start."""
     if source_hash() != SOURCE:  # pbctune's files changed since this process imported them
         return
@@ -273,7 +411,7 @@ def _write(folder: str, path: str, exp) -> None:
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                fh.write(b"" if exp is None else exp.serialize())
+                fh.write(b"" if blob is None else blob)
             os.replace(tmp, path)
         except BaseException:
             try:
