@@ -200,6 +200,18 @@ def test_envelopes_start_at_entry_and_hold(run):
                 assert e["leaves_at"] > e["time"]
 
 
+def test_the_trajectory_reuses_the_certificate_s_simulation_program(run):
+    """The trajectory from q0 is simulated with every static setting of the certificate's own simulation
+    (batch, saved points, tolerances, solver, step control, step budget), so it runs the same compiled
+    program; a step budget that differed made a second diffrax program (about 10 s on a cold start)."""
+    for s in SETS:
+        r = run["result"].sets[s]
+        mine, ref = r.simulation.stats, r.certificate.simulation.stats
+        for key in ("batch", "rtol", "atol", "solver", "pcoeff", "icoeff", "max_steps"):
+            assert mine[key] == ref[key], (s, key)
+        assert len(r.simulation.t) == len(r.certificate.simulation.t)
+
+
 # ----------------------------------------------------------------------------- the claims
 def test_claims_verdicts_follow_the_numbers(run):
     c = run["claims"]

@@ -158,7 +158,20 @@ def test_result_api(pera_sims):
     # an unsettled joint gives NaN
     assert np.isnan(sim.settling_times(tol=1e-30)).any()
     s = sim.stats
-    for key in ("solver", "rtol", "atol", "field", "field_impl", "steps_max", "steps_mean", "wall_s", "trajectories"):
+    for key in (
+        "solver",
+        "rtol",
+        "atol",
+        "pcoeff",
+        "icoeff",
+        "max_steps",
+        "field",
+        "field_impl",
+        "steps_max",
+        "steps_mean",
+        "wall_s",
+        "trajectories",
+    ):
         assert key in s
     assert s["trajectories"] == k and s["batch"] == 16
 

@@ -34,17 +34,20 @@ def _simulate_like(cert, cl, x0, t_final):
     ref = cert.simulation
     k, n_points, rtol, atol = 1, 801, 1e-10, 1e-13
     solver = "kvaerno5"
+    control = {}
     if ref is not None:
         k = int(ref.stats.get("batch", ref.x.shape[0]))  # the compiled batch size (simulate pads batches)
         n_points = int(len(ref.t))
         rtol = ref.stats.get("rtol", rtol)
         atol = ref.stats.get("atol", atol)
         solver = str(ref.stats.get("solver", solver)).lower()
+        # the step control and the step budget are static in the compiled program too
+        control = {key: ref.stats[key] for key in ("pcoeff", "icoeff", "max_steps") if key in ref.stats}
     X0 = np.repeat(np.asarray(x0, dtype=float)[None], k, axis=0)
     try:
-        sim = simulate(cl, X0, t_final, n_points=n_points, rtol=rtol, atol=atol, solver=solver)
+        sim = simulate(cl, X0, t_final, n_points=n_points, rtol=rtol, atol=atol, solver=solver, **control)
     except ValueError:  # an unknown solver name in the stats: use the default one
-        sim = simulate(cl, X0, t_final, n_points=n_points, rtol=rtol, atol=atol)
+        sim = simulate(cl, X0, t_final, n_points=n_points, rtol=rtol, atol=atol, **control)
     return SimulationResult(
         t=sim.t,
         x=sim.x[:1],

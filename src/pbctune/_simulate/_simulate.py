@@ -37,8 +37,9 @@ class SimulationResult:
     field : str
         ``"plant"`` (14) under the law, or ``"target"`` (16).
     stats : dict
-        Solver, tolerances, steps taken (max and mean over the batch, rejected
-        steps), which implementation of the field was used, wall time.
+        Solver, tolerances, step control (``pcoeff``, ``icoeff``, ``max_steps``),
+        steps taken (max and mean over the batch, rejected steps), which
+        implementation of the field was used, the compiled batch size, wall time.
     """
 
     t: np.ndarray
@@ -335,6 +336,7 @@ def simulate(
         "atol": float(atol),
         "pcoeff": float(pcoeff),
         "icoeff": float(icoeff),
+        "max_steps": int(max_steps),
         "field": field,
         "field_impl": describe_field(fn),
         "steps_max": int(nsteps.max()),
