@@ -173,7 +173,7 @@ def test_result_api(pera_sims):
         "trajectories",
     ):
         assert key in s
-    assert s["trajectories"] == k and s["batch"] == 16
+    assert s["trajectories"] == k == 6 and s["batch"] == 8  # the smallest compiled batch
 
 
 def test_batch_padding_does_not_change_trajectories(pera_sims):

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from dataclasses import dataclass
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -94,13 +94,15 @@ class SimulationResult:
         return out
 
 
+#: The solvers by name: diffrax's class names. diffrax is imported only where a program is traced (a
+#: warm start runs the saved simulation program without it: about 0.4 s of every command's start).
 _SOLVERS = {
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "dopri8": diffrax.Dopri8,
-    "kvaerno3": diffrax.Kvaerno3,
-    "kvaerno4": diffrax.Kvaerno4,
-    "kvaerno5": diffrax.Kvaerno5,
+    "tsit5": "Tsit5",
+    "dopri5": "Dopri5",
+    "dopri8": "Dopri8",
+    "kvaerno3": "Kvaerno3",
+    "kvaerno4": "Kvaerno4",
+    "kvaerno5": "Kvaerno5",
 }
 
 
@@ -110,6 +112,8 @@ _SUCCESS, _MAX_STEPS, _OTHER_FAILURE = 0, 1, 2
 
 def _result_code(result):
     """``_SUCCESS``, ``_MAX_STEPS`` or ``_OTHER_FAILURE`` for a diffrax result (traceable)."""
+    import diffrax
+
     code = jnp.where(
         result == diffrax.RESULTS.successful,
         _SUCCESS,
@@ -119,28 +123,43 @@ def _result_code(result):
 
 
 def _solver(name):
+    """A solver's name (lower case, checked) or the diffrax solver instance given."""
     if isinstance(name, str):
-        key = check_choice(
+        return check_choice(
             name.lower(),
             sorted(_SOLVERS),
             "solver",
             hint=f"unknown solver {name!r}: pass one of these names or a diffrax solver instance "
             "(e.g. diffrax.Kvaerno5()).",
         )
-        return _SOLVERS[key]()
-    if not isinstance(name, diffrax.AbstractSolver):
+    diffrax = sys.modules.get("diffrax")  # whoever made a diffrax solver has imported diffrax
+    if diffrax is None or not isinstance(name, diffrax.AbstractSolver):
         raise InputError(f"solver must be a name ({sorted(_SOLVERS)}) or a diffrax solver instance; got {name!r}.")
     return name
 
 
-#: Smallest compiled batch: a program for 16 trajectories costs little more per step than one for a
-#: single trajectory on a CPU, and every batch size <= 16 then shares one compilation.
-_MIN_BATCH = 16
+def _solver_name(solver) -> str:
+    """diffrax's class name of a solver given by name or as an instance."""
+    return _SOLVERS[solver] if isinstance(solver, str) else type(solver).__name__
+
+
+#: Smallest compiled batch, so that every batch size <= 8 shares one compilation (the certificate's
+#: empirical check simulates 6 trajectories; `pbctune reproduce` one more with the same program). Rows
+#: are not free: PERA S3 for 3 s at rtol 1e-9 took 0.26 s for one trajectory, 0.64 s for a batch of 4,
+#: 0.85 s for 8 and 1.44 s for 16 (2 cores).
+_MIN_BATCH = 8
 
 
 @cached_jit(checks_as_nan=True)  # simulate() validates ts and dt0 before diffrax checks them
 def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0):
-    """Integrate a batch and evaluate ``u`` and ``H_d`` on the saved states (one compiled program)."""
+    """Integrate a batch and evaluate ``u`` and ``H_d`` on the saved states (one compiled program).
+
+    ``solver``: a name of `_SOLVERS` (the solver is made here, while tracing) or a diffrax solver.
+    """
+    import diffrax
+
+    if isinstance(solver, str):
+        solver = getattr(diffrax, _SOLVERS[solver])()
     term = diffrax.ODETerm(lambda t, y, args: fn(y))
     controller = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax)
 
@@ -331,7 +350,7 @@ def simulate(
     wall = time.perf_counter() - t0
     _raise_failures(res, nsteps, nrej, ys, ts, x0, max_steps)
     stats = {
-        "solver": type(sol_obj).__name__,
+        "solver": _solver_name(sol_obj),
         "rtol": float(rtol),
         "atol": float(atol),
         "pcoeff": float(pcoeff),
