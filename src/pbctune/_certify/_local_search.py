@@ -47,10 +47,6 @@ def _batch(fam, Z, th, coords):
     return jax.vmap(lambda z: _S_Sd(fam, z, th, coords))(Z)
 
 
-#: Rows per call of the batched program, and the small program's rows (the two compiled sizes).
-_CHUNK, _SMALL = 512, 128
-
-
 class _Fn:
     """One ``S`` (family, theta) on one region: batched values and single-point values with Jacobians.
 
@@ -66,16 +62,11 @@ class _Fn:
         self._local = threading.local()  # per thread: the lockstep's ask, the Jacobian cache
 
     def _evaluate(self, Z):
-        """``(S, Sdot, |dx|^2)`` at the rows of ``Z`` by the batched program (two compiled sizes).
-
-        Chunks of `_CHUNK` rows; a last chunk of at most `_SMALL` rows (a lockstep round of the local
-        searches: 13 to 156 rows on PERA) runs in the small program, since a row costs the same in
-        either and padding 13 rows to 512 spent 97 % of the call on zeros.
-        """
+        """``(S, Sdot, |dx|^2)`` at the rows of ``Z`` by the batched program (one compiled size)."""
         out = [[], [], []]
-        for s in range(0, len(Z), _CHUNK):
-            Zc = Z[s : s + _CHUNK]
-            size = _SMALL if len(Zc) <= _SMALL else _CHUNK
+        size = 512  # one compiled size
+        for s in range(0, len(Z), size):
+            Zc = Z[s : s + size]
             Zp = np.vstack([Zc, np.zeros((size - len(Zc), Z.shape[1]))]) if len(Zc) < size else Zc
             S, Sd, r2 = _batch(self.fam, Zp, self.th, self.coords)
             for o, a in zip(out, (S, Sd, r2)):
