@@ -420,8 +420,8 @@ def _files_and_timings_blocks(result):
             "Wall time: "
             + ", ".join(f"{k} {v:.1f} s" for k, v in tm.items() if k != "total")
             + f", total {tm.get('total', float('nan')):.1f} s"
-            + ". The first gain set compiles the certificate and the simulation (JAX); the others reuse the "
-            "compiled programs.",
+            + ". The gain sets run concurrently (their times overlap) and share one compilation of the "
+            "certificate and simulation programs (JAX), saved for later runs.",
         )
     )
     return B

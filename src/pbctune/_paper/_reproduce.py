@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
 from typing import Optional, Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .._errors import InputError, OutputError, PbcError
 from .._loop._spectra import joint_true_rates
 from .._simulate._decay import _tail_envelope, joint_empirical_rates
+from .._util._concurrent import run_concurrently
 from .._util._io import MANIFEST, check_output_dir, folder_state, new_run_id, write_manifest
 from .._util._json import finite_or_none, jsonable, write_json
 from .._util._progress import Progress
@@ -249,14 +252,31 @@ def reproduce(
         t_final = math.ceil(2 * 28.0 / slowest) / 2
     t_final = float(t_final)
 
-    sets = {}
-    for i, (name, cl) in enumerate(loops.items()):
-        tag = f"[{i + 1}/{len(loops)}] {name}"
-        certify_kw = {"n_samples": n_samples, "n_verify": n_verify, "optimize": optimize, "seed": seed}
-        sets[name] = _run_gain_set(
-            name, cl, truth[name], x0, t_final, certify_kw, say, tag, first=i == 0, verbose=verbose and progress
-        )
-        timings[name] = sets[name].timings["certify"] + sets[name].timings["simulate"]
+    # The gain sets are independent: they run concurrently, in threads (their compiled programs release
+    # the GIL; a warm run of the three took 7.5 s against 9.4 s one after the other on 2 cores). Each
+    # certificate is the one it is alone: certify is deterministic, and one BLAS thread is set here for
+    # all of them (certify's own limit, nested in threads, would restore another thread's setting).
+    certify_kw = {"n_samples": n_samples, "n_verify": n_verify, "optimize": optimize, "seed": seed}
+    tasks = [
+        functools.partial(
+            _run_gain_set,
+            name,
+            cl,
+            truth[name],
+            x0,
+            t_final,
+            certify_kw,
+            say,
+            f"[{i + 1}/{len(loops)}] {name}",
+            first=i == 0,
+            verbose=verbose and progress,
+        )  # fmt: skip
+        for i, (name, cl) in enumerate(loops.items())
+    ]
+    with threadpool_limits(limits=1, user_api="blas"):
+        sets = dict(zip(loops, run_concurrently(tasks)))
+    for name, res in sets.items():
+        timings[name] = res.timings["certify"] + res.timings["simulate"]
 
     claims = check_claims(sets, rel_tol)
     box = None
