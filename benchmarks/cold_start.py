@@ -13,7 +13,8 @@ traced again and only XLA's compilation comes from the cache. All happen in this
 * second ``pbctune certify --model pera`` < 8 s;
 * first ``pbctune reproduce`` (fresh install) < 60 s.
 
-Wall-clock seconds of the whole subprocess (interpreter start, imports, compilation or cache loads,
+Warm runs are repeated (``--repeats``, default 3) and the best counts; the cold run happens once per
+empty cache. Wall-clock seconds of the whole subprocess (interpreter start, imports, compilation or cache loads,
 computation, output) are printed with the cache's size after each run; the targets are reported as
 met or missed, never asserted (tests do not depend on timings).
 """
@@ -80,6 +81,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=sorted(COMMANDS), help="one command only")
     ap.add_argument("--keep", action="store_true", help="keep the temporary cache folders (printed)")
+    ap.add_argument(
+        "--repeats", type=int, default=3, help="runs of each warm start (second, baseline); the best counts (default 3)"
+    )
     args = ap.parse_args()
     print(f"python {platform.python_version()}, {os.cpu_count()} CPUs, {platform.machine()}, {platform.system()}")
     results = {}
@@ -90,15 +94,22 @@ def main() -> None:
         os.makedirs(out)
         print(f"pbctune {' '.join(COMMANDS[name])}  (cache {cache}, empty)")
         for i in (1, 2, 3):
-            wall = run(name, cache, out, programs=i != 3)
-            k, b = _cache_size(cache)
-            results[(name, i)] = wall
             label = {
                 1: "first (cold, empty cache)",
                 2: "second (warm, cache filled)",
                 3: "baseline: warm, compiled only",
             }[i]
-            print(f"  {label:30s} {wall:7.1f} s   cache: {k} compiled programs, {b / 2**20:.1f} MiB   load {_load()}")
+            walls = []
+            for _ in range(1 if i == 1 else max(1, args.repeats)):  # a cold start happens once per cache
+                walls.append(run(name, cache, out, programs=i != 3))
+                k, b = _cache_size(cache)
+                print(
+                    f"  {label:30s} {walls[-1]:7.1f} s   cache: {k} compiled programs, {b / 2**20:.1f} MiB   "
+                    f"load {_load()}"
+                )
+            results[(name, i)] = min(walls)
+            if len(walls) > 1:
+                print(f"  {'  best of ' + str(len(walls)):30s} {min(walls):7.1f} s")
         print(f"  speed-up of the warm start: {results[(name, 1)] / results[(name, 2)]:.1f}x")
         print(
             f"  speed-up of the saved traced programs (second run against the baseline, which traces every "
