@@ -333,6 +333,33 @@ def test_tracing_checks_as_nan_does_not_leak_into_later_traces():
         jax.block_until_ready(eqx.filter_jit(lambda x: eqx.error_if(x, x > 0, "must be <= 0"))(jnp.ones(3)))
 
 
+def test_checks_as_nan_hold_in_the_tracing_thread_only():
+    """While one thread traces with NaN checks, a trace in another thread keeps checks that raise."""
+    import threading
+
+    import equinox as eqx
+
+    inside, done = threading.Event(), threading.Event()
+
+    def nan_tracer():
+        with pc._equinox_checks("nan"):
+            inside.set()
+            done.wait(20)
+
+    t = threading.Thread(target=nan_tracer)
+    t.start()
+    try:
+        assert inside.wait(20)
+        with pytest.raises(Exception, match="must be <= 1"):
+            jax.block_until_ready(eqx.filter_jit(lambda x: eqx.error_if(x, x > 1, "must be <= 1"))(jnp.full(3, 2.0)))
+        with pc._equinox_checks("nan"):  # in this thread, now: NaN instead of the error
+            out = eqx.filter_jit(lambda x: eqx.error_if(x, x > 2, "must be <= 2"))(jnp.full(3, 3.0))
+        assert np.isnan(np.asarray(out)).all()
+    finally:
+        done.set()
+        t.join()
+
+
 def test_objects_with_hidden_state_numpy_scalars_weak_types_and_sets():
     import operator
 

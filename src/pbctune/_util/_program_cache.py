@@ -430,26 +430,37 @@ def _equinox_checks(mode: Optional[str]):
     The mode is passed to equinox's jitted check as its explicit ``on_error`` argument, which is part
     of that jit's cache key. Setting equinox's global ``EQX_ON_ERROR`` instead leaked: the check traced
     under it was reused by later traces in the process, which then returned NaN instead of raising.
+    The mode holds in this thread only: another thread tracing meanwhile (`pbctune reproduce` traces
+    its gain sets concurrently) keeps checks that raise.
     """
     if mode is None:
         yield
         return
+    _install_checks_hook()
+    before = getattr(_CHECKS, "mode", None)
+    _CHECKS.mode = mode
+    try:
+        yield
+    finally:
+        _CHECKS.mode = before
+
+
+#: Per thread: the mode `_equinox_checks` gives equinox's checks that ask for the default one.
+_CHECKS = threading.local()
+
+
+@functools.lru_cache(maxsize=1)
+def _install_checks_hook() -> None:
+    """Route equinox's jitted check through `_CHECKS` (once; looked up by error_if on every call)."""
     from equinox import _errors as eqx_errors
 
-    with _CHECKS_LOCK:
-        before = getattr(eqx_errors, "branched_error_if_impl_jit")
+    original = getattr(eqx_errors, "branched_error_if_impl_jit")
 
-        def explicit(x, pred, index, msgs, *, on_error):
-            return before(x, pred, index, msgs, on_error=mode if on_error == "default" else on_error)
+    def explicit(x, pred, index, msgs, *, on_error):
+        mode = getattr(_CHECKS, "mode", None)
+        return original(x, pred, index, msgs, on_error=mode if mode is not None and on_error == "default" else on_error)
 
-        setattr(eqx_errors, "branched_error_if_impl_jit", explicit)  # looked up by error_if on every call
-        try:
-            yield
-        finally:
-            setattr(eqx_errors, "branched_error_if_impl_jit", before)
-
-
-_CHECKS_LOCK = threading.Lock()
+    setattr(eqx_errors, "branched_error_if_impl_jit", explicit)
 
 
 def cached_jit(fun: Optional[Callable] = None, *, checks_as_nan: bool = False) -> Any:
