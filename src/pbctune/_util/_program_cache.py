@@ -368,33 +368,30 @@ def cpu_fingerprint() -> str:
 
 
 def _read_executable(path: str, in_tree, out_tree):
-    try:
-        with open(path, "rb") as fh:
-            blob = fh.read()
-    except OSError:
-        return None
-    try:
+    def load(blob):
         from jax.experimental.serialize_executable import deserialize_and_load
 
         _prepare_linalg()
         return deserialize_and_load(blob, in_tree, out_tree)
-    except Exception:  # noqa: BLE001 - a damaged file: remove it and compile again
-        try:
-            os.remove(path)
-        except OSError:
-            pass
-        return None
+
+    return _decode(path, load)
 
 
 def _read(path: str):
+    return _decode(path, lambda blob: jax.export.deserialize(bytearray(blob)))
+
+
+def _decode(path: str, decode: Callable):
+    """``decode(bytes of path)``, or None where there is no such file; a file that does not decode
+    (damaged, or written by another version) is removed, and the program is traced or compiled again."""
     try:
         with open(path, "rb") as fh:
             blob = fh.read()
     except OSError:
         return None
     try:
-        return jax.export.deserialize(bytearray(blob))
-    except Exception:  # noqa: BLE001 - a damaged or foreign file: remove it and trace again
+        return decode(blob)
+    except Exception:  # noqa: BLE001 - any failure to decode: remove the file and start over
         try:
             os.remove(path)
         except OSError:
