@@ -121,3 +121,26 @@ def test_pera_s1_large_box_no_overclaim():
         r = -Sd[ok] / (2 * S[ok])
         print(rc.name, cert.falsifier[rc.name]["claimed_rate"], rc.rate, r.min(), ok.sum())
         assert r.min() >= rc.rate * (1 - 1e-9), rc.name
+
+
+def test_concurrent_steps_give_what_each_gives_alone(monkeypatch):
+    """mu runs beside the sharp and optimized rates, and the certificates are attacked in threads: every
+    number equals the one-after-the-other run's."""
+    from pbctune._certify import _certify, _falsify
+
+    cl = pb.pid_pbc(pb.models.pendulum(), kp=[1], ki=[10], q_star=[0.5])
+    together = pb.certify(cl, empirical=False)
+    for module in (_falsify, _certify):
+        monkeypatch.setattr(module, "run_concurrently", lambda tasks: [t() for t in tasks])
+    alone = pb.certify(cl, empirical=False)
+    assert (together.mu, together.epsilon_range, together.paper.rate) == (
+        alone.mu,
+        alone.epsilon_range,
+        alone.paper.rate,
+    )
+    for w in ("corrected", "sharp", "optimized"):
+        a, b = getattr(together, w), getattr(alone, w)
+        assert (a.rate, a.level, a.k1, a.k2, a.note) == (b.rate, b.level, b.k1, b.k2, b.note), w
+    strip = {name: {k: v for k, v in info.items() if k != "seconds"} for name, info in together.falsifier.items()}
+    assert strip == {name: {k: v for k, v in info.items() if k != "seconds"} for name, info in alone.falsifier.items()}
+    assert set(strip) == {"corrected", "sharp", "optimized"}

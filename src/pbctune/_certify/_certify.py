@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 
 import jax.numpy as jnp
@@ -9,6 +10,7 @@ import numpy as np
 
 from .._errors import CertificateError, InputError
 from .._loop._spectra import local_rate
+from .._util._concurrent import run_concurrently
 from .._util._options import STRUCTURE_CHOICES, check_choice
 from .._util._progress import Progress
 from .._util._threads import one_blas_thread
@@ -129,9 +131,12 @@ def certify(
     say = Progress(progress, "certify")
     timings = {}
     t0 = time.perf_counter()
+    mark = [t0]
 
     def lap(key):
-        timings[key] = time.perf_counter() - t0 - sum(timings.values())
+        now = time.perf_counter()
+        timings[key] = now - mark[0]
+        mark[0] = now
 
     cl = closed_loop
     check_choice(structure, STRUCTURE_CHOICES, "structure")
@@ -142,27 +147,12 @@ def certify(
     cf = canonical_form(cl)
     n = cf.n
     truth = _true_rate_or_raise(cl)
-    region = default_region(cl) if region is None else region
-    if not isinstance(region, (Box, Ball)):
-        raise InputError(
-            f"region must be a pbctune Box or Ball; got {type(region).__name__}. "
-            "Build one with pb.Box(q_radius=..., p_radius=...) or pb.default_region(closed_loop)."
-        )
+    region = _region_or_default(cl, region)
     say(f"true local rate {truth:.6g} 1/s; sampling {region.describe(n)}")
 
     fam = LyapunovFamily(cf, "phi", phi)
     fam_opt = LyapunovFamily(cf, structure) if optimize else None
-    samples = draw_samples(cf, region, n_samples, n_boundary, seed)
-    # the equilibrium itself is appended: its Upsilon enters mu (the other statistics use the samples only)
-    d = pointwise(
-        region_terms,
-        (fam, fam_opt),
-        np.vstack([samples.x, np.zeros((1, 2 * n))]),
-        progress=say.counter("design samples"),
-    )
-    origin = {k: v[-1] for k, v in d.items()}
-    d = {k: v[:-1] for k, v in d.items()}
-    check_finite_terms(d, samples.x_original, n)
+    samples, d, origin = _design_terms(cf, region, (fam, fam_opt), n_samples, n_boundary, seed, say)
     lap("evaluate")
     say(f"evaluated {len(samples.x)} design samples")
 
@@ -179,22 +169,34 @@ def certify(
     Jc = np.asarray(jacobian_to_canonical(cf, jnp.asarray(cl.x_star)))
     dx2 = np.sum((samples.x_original - np.asarray(cl.x_star)) ** 2, axis=1)
 
-    paper, corrected, mu_paper, eps_hi, eps_k1 = _paper_and_corrected(d, origin, samples.on_boundary, **bounds)
-    lap("mu")
-    say(f"paper (13): {paper.rate:.4g}, corrected: {corrected.rate:.4g}")
-
-    sharp = _sharp(d, samples.on_boundary, local, Jc, dx2, phi)
-    lap("sharp")
-    say(f"sharp rate {sharp.rate:.6g} 1/s (eps = {sharp.epsilon:.4g})")
-
-    optimized = RateCertificate("optimized", float("nan"), True, structure=structure, note="not computed")
-    verify = None
-    worst = {}
-    if optimize:
-        optimized, verify, worst = _optimize(
-            cf, (fam, fam_opt), region, d, samples, Jc, truth, seed, n_verify, bisection_tol, say
-        )
-    lap("optimize")
+    # mu (the paper's and the corrected rate) and the sharp and optimized rates are independent: they run
+    # concurrently, in threads (their compiled programs release the GIL). Their timings then overlap.
+    (paper, corrected, mu_paper, eps_hi, eps_k1), (sharp, optimized, verify, worst) = run_concurrently(
+        [
+            functools.partial(_mu_rates, d, origin, samples, bounds, timings, say),
+            functools.partial(
+                _sharp_and_optimized,
+                cf,
+                (fam, fam_opt),
+                region,
+                d,
+                samples,
+                local,
+                Jc,
+                dx2,
+                phi,
+                truth,
+                seed,
+                n_verify,
+                bisection_tol,
+                optimize,
+                structure,
+                timings,
+                say,
+            ),  # fmt: skip
+        ]
+    )
+    mark[0] = time.perf_counter()
     _cap_levels_at_boundary(cf, (fam, fam_opt), region, Jc, seed, sharp, corrected, optimized if optimize else None)
     falsifier = falsify_certificates(
         cf,
@@ -242,6 +244,57 @@ def certify(
     timings["total"] = time.perf_counter() - t0
     say(f"done in {timings['total']:.1f} s")
     return cert
+
+
+def _design_terms(cf, region, fams, n_samples, n_boundary, seed, say):
+    """The design samples and the pointwise terms on them: ``(samples, terms, terms at x*)``."""
+    n = cf.n
+    samples = draw_samples(cf, region, n_samples, n_boundary, seed)
+    # the equilibrium itself is appended: its Upsilon enters mu (the other statistics use the samples only)
+    d = pointwise(
+        region_terms, fams, np.vstack([samples.x, np.zeros((1, 2 * n))]), progress=say.counter("design samples")
+    )
+    origin = {k: v[-1] for k, v in d.items()}
+    d = {k: v[:-1] for k, v in d.items()}
+    check_finite_terms(d, samples.x_original, n)
+    return samples, d, origin
+
+
+def _region_or_default(cl, region):
+    """``region``, or the default region of ``cl`` when it is None; `InputError` for anything else."""
+    region = default_region(cl) if region is None else region
+    if not isinstance(region, (Box, Ball)):
+        raise InputError(
+            f"region must be a pbctune Box or Ball; got {type(region).__name__}. "
+            "Build one with pb.Box(q_radius=..., p_radius=...) or pb.default_region(closed_loop)."
+        )
+    return region
+
+
+def _mu_rates(d, origin, samples, bounds, timings, say):
+    """The paper's rate (13) and the corrected one, with mu (timed as ``mu``)."""
+    ts = time.perf_counter()
+    out = _paper_and_corrected(d, origin, samples.on_boundary, **bounds)
+    timings["mu"] = time.perf_counter() - ts
+    say(f"paper (13): {out[0].rate:.4g}, corrected: {out[1].rate:.4g}")
+    return out
+
+
+def _sharp_and_optimized(
+    cf, fams, region, d, samples, local, Jc, dx2, phi, truth, seed, n_verify, tol, optimize, structure, timings, say
+):
+    """The sharp rate, then the optimized certificate (`_optimize`) when asked: ``(sharp, optimized, verify, worst)``."""
+    ts = time.perf_counter()
+    sharp = _sharp(d, samples.on_boundary, local, Jc, dx2, phi)
+    timings["sharp"] = time.perf_counter() - ts
+    say(f"sharp rate {sharp.rate:.6g} 1/s (eps = {sharp.epsilon:.4g})")
+    ts = time.perf_counter()
+    optimized = RateCertificate("optimized", float("nan"), True, structure=structure, note="not computed")
+    verify, worst = None, {}
+    if optimize:
+        optimized, verify, worst = _optimize(cf, fams, region, d, samples, Jc, truth, seed, n_verify, tol, say)
+    timings["optimize"] = time.perf_counter() - ts
+    return sharp, optimized, verify, worst
 
 
 def _true_rate_or_raise(cl) -> float:

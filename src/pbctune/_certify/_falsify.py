@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import SamplePlanError
+from .._util._concurrent import run_concurrently
 from ._local_search import _face_search, _Fn, _half, _in_region, _set_search, _sphere_search, _xs
 from ._region import Box
 
@@ -301,56 +302,17 @@ def falsify_certificates(cf, fams, region, sample_sets, certificates, local_hess
     """
     n = cf.n
     Z, onb = _region_points(cf, region, sample_sets)
-    report = {}
     live = [rc for rc in certificates if rc is not None and rc.valid and np.isfinite(rc.rate) and rc.level is not None]
     per = np.inf if budget_s is None else budget_s / max(len(live), 1)
-    for k, rc in enumerate(live):
-        t0 = time.perf_counter()
-        deadline = t0 + per
-        rng = np.random.default_rng(seed + 5000 + k)
-        if rc.structure in ("constant", "ATK"):
-            fam, th = fams[1], np.asarray(rc.theta, float).reshape(-1)
-        else:
-            fam, th = fams[0], np.atleast_1d(np.asarray(rc.epsilon, float))
-        fn = _Fn(fam, th, region)
-        info: dict[str, Any] = {"claimed_rate": float(rc.rate), "claimed_level": float(rc.level)}
-        # (1) the level: min S over the faces
-        fmin, fz, fr = face_minimum(fn, region, n, Z[onb], rng, local_hessians(rc), deadline=deadline)
-        info["face_min_S"] = float(fmin)
-        info["face_searches"] = int(fr)
-        new_level = float(rc.level)
-        if np.isfinite(fmin) and fmin * (1 - 1e-9) < new_level:
-            new_level = float(fmin * (1 - 1e-9))
-            info["face_witness"] = _to_state(fn, region, fz)
-        info["level_lowered"] = bool(new_level < rc.level)
-        rc.level = new_level
-        # (2) the rate on {S <= c}
-        pool = np.vstack([Z[~onb], _level_boundary_points(fn, region, n, rc.level, rng)])
-        pool_values = fn.batch(pool)
-        vmin, vz, rr = _attack_rate(fn, region, n, rc.level, rc.rate, pool, pool_values, rng, deadline + per)
-        info["rate_searches"] = int(rr)
-        info["min_rate_found"] = float(vmin) if np.isfinite(vmin) else None
-        if vz is not None and np.isfinite(vmin):
-            info["min_rate_state"] = _to_state(fn, region, vz)
-        lowered = bool(np.isfinite(vmin) and vmin < rc.rate)
-        info["rate_lowered"] = lowered
-        if lowered:
-            rc.rate = float(vmin)
-            rc.note = (rc.note + "; " if rc.note else "") + (
-                f"lowered from {info['claimed_rate']:.7g} by the falsifier (a state of the set decays at {vmin:.7g})"
-            )
-        # (3) the envelope constants
-        if rc.k1 is not None and rc.k2 is not None:
-            kmin, kmax = _attack_envelope(fn, region, n, rc.level, pool, pool_values, deadline + per)
-            info["k1_claimed"], info["k2_claimed"] = float(rc.k1), float(rc.k2)
-            if kmin < rc.k1:
-                rc.k1 = float(kmin)
-            if kmax > rc.k2:
-                rc.k2 = float(kmax)
-            info["envelope_changed"] = bool(rc.k1 < info["k1_claimed"] or rc.k2 > info["k2_claimed"])
-        info["complete"] = bool(time.perf_counter() <= deadline + per)
-        info["evaluations"] = int(fn.evals)
-        info["seconds"] = round(time.perf_counter() - t0, 3)
+    # The certificates are attacked concurrently, in threads (the searches' compiled programs release the
+    # GIL): each attack has its own seed and touches only its own certificate, so each result is the one
+    # it gives alone.
+    tasks = [
+        functools.partial(_falsify_one, k, rc, fams, region, n, Z, onb, local_hessians, seed, per)
+        for k, rc in enumerate(live)
+    ]
+    report = {}
+    for rc, info in zip(live, run_concurrently(tasks)):
         report[rc.name] = info
         if say is not None:
             say(
@@ -358,3 +320,54 @@ def falsify_certificates(cf, fams, region, sample_sets, certificates, local_hess
                 f"{info['claimed_rate']:.7g} -> {rc.rate:.7g} ({info['evaluations']} evaluations, {info['seconds']} s)"
             )
     return report
+
+
+def _falsify_one(k, rc, fams, region, n, Z, onb, local_hessians, seed, per) -> dict:
+    """Attack certificate ``rc`` (the ``k``-th live one): lower its level, rate and envelope in place."""
+    t0 = time.perf_counter()
+    deadline = t0 + per
+    rng = np.random.default_rng(seed + 5000 + k)
+    if rc.structure in ("constant", "ATK"):
+        fam, th = fams[1], np.asarray(rc.theta, float).reshape(-1)
+    else:
+        fam, th = fams[0], np.atleast_1d(np.asarray(rc.epsilon, float))
+    fn = _Fn(fam, th, region)
+    info: dict[str, Any] = {"claimed_rate": float(rc.rate), "claimed_level": float(rc.level)}
+    # (1) the level: min S over the faces
+    fmin, fz, fr = face_minimum(fn, region, n, Z[onb], rng, local_hessians(rc), deadline=deadline)
+    info["face_min_S"] = float(fmin)
+    info["face_searches"] = int(fr)
+    new_level = float(rc.level)
+    if np.isfinite(fmin) and fmin * (1 - 1e-9) < new_level:
+        new_level = float(fmin * (1 - 1e-9))
+        info["face_witness"] = _to_state(fn, region, fz)
+    info["level_lowered"] = bool(new_level < rc.level)
+    rc.level = new_level
+    # (2) the rate on {S <= c}
+    pool = np.vstack([Z[~onb], _level_boundary_points(fn, region, n, rc.level, rng)])
+    pool_values = fn.batch(pool)
+    vmin, vz, rr = _attack_rate(fn, region, n, rc.level, rc.rate, pool, pool_values, rng, deadline + per)
+    info["rate_searches"] = int(rr)
+    info["min_rate_found"] = float(vmin) if np.isfinite(vmin) else None
+    if vz is not None and np.isfinite(vmin):
+        info["min_rate_state"] = _to_state(fn, region, vz)
+    lowered = bool(np.isfinite(vmin) and vmin < rc.rate)
+    info["rate_lowered"] = lowered
+    if lowered:
+        rc.rate = float(vmin)
+        rc.note = (rc.note + "; " if rc.note else "") + (
+            f"lowered from {info['claimed_rate']:.7g} by the falsifier (a state of the set decays at {vmin:.7g})"
+        )
+    # (3) the envelope constants
+    if rc.k1 is not None and rc.k2 is not None:
+        kmin, kmax = _attack_envelope(fn, region, n, rc.level, pool, pool_values, deadline + per)
+        info["k1_claimed"], info["k2_claimed"] = float(rc.k1), float(rc.k2)
+        if kmin < rc.k1:
+            rc.k1 = float(kmin)
+        if kmax > rc.k2:
+            rc.k2 = float(kmax)
+        info["envelope_changed"] = bool(rc.k1 < info["k1_claimed"] or rc.k2 > info["k2_claimed"])
+    info["complete"] = bool(time.perf_counter() <= deadline + per)
+    info["evaluations"] = int(fn.evals)
+    info["seconds"] = round(time.perf_counter() - t0, 3)
+    return info

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import threading
-from typing import Callable, Sequence, TypeVar
+from typing import Any, Callable, Sequence
 
 __all__ = ["run_concurrently"]
 
-R = TypeVar("R")
 
-
-def run_concurrently(tasks: Sequence[Callable[[], R]]) -> list[R]:
+def run_concurrently(tasks: Sequence[Callable[[], Any]]) -> list[Any]:
     """Run every task in its own thread; their results in task order.
 
     The tasks must be independent (no shared mutable state), so that each result is the one the
