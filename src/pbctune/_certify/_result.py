@@ -118,6 +118,10 @@ class Certificate:
     proof : dict or None
         The proof block (`Proof.to_dict` plus ``certificate``: which rate's ``S`` was proven); None when
         not computed.
+    timings : dict
+        Wall seconds of each step (``evaluate``, ``mu``, ``sharp``, ``optimize``, ``falsify``, ``prove``,
+        ``simulate``) and the ``total``. ``mu`` runs beside ``sharp`` and ``optimize``, so their
+        times overlap and the steps can add up to more than the total.
     """
 
     closed_loop: Any
