@@ -33,6 +33,42 @@ def test_plain_lines_when_stderr_is_not_a_terminal(monkeypatch, capsys):
     assert "\x1b[" not in err  # no terminal control codes in a log
 
 
+class _SlowStream(io.StringIO):
+    """A stream that yields the GIL inside every write, as a terminal or a pipe can."""
+
+    def write(self, text):
+        import time
+
+        out = 0
+        for ch in text:
+            out += super().write(ch)
+            time.sleep(0)
+        return out
+
+
+def test_lines_from_threads_do_not_merge(monkeypatch):
+    """reproduce's gain sets report from several threads: every line is written whole."""
+    import threading
+
+    monkeypatch.delenv("PBCTUNE_PROGRESS", raising=False)
+    stream = _SlowStream()
+    monkeypatch.setattr(sys, "stderr", stream)
+    say = Progress(True)
+
+    def talk(tag):
+        for i in range(20):
+            say(f"[{tag}] message {i} of a gain set")
+
+    threads = [threading.Thread(target=talk, args=(t,)) for t in "ABC"]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 60
+    assert all(line.startswith("[") and line.endswith(" of a gain set") and line.count("[") == 1 for line in lines)
+
+
 def test_a_bar_with_elapsed_and_remaining_time_on_a_terminal(monkeypatch):
     class Tty(io.StringIO):
         def isatty(self):

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 from typing import TYPE_CHECKING, Callable, Iterator, Optional, Union
 
@@ -122,6 +123,10 @@ class _Task:
             self.owner._emit(f"{self.description}: {self.done}/{self.total} in {dt:.1f} s")
 
 
+#: Serializes the plain lines of every reporter (messages come from several threads at once).
+_WRITE_LOCK = threading.Lock()
+
+
 class Progress:
     """A progress reporter built from a user's ``progress`` argument.
 
@@ -175,7 +180,9 @@ class Progress:
         if self._live is not None:  # above a live bar, without breaking it
             self._live.console.print(msg, markup=False, highlight=False, end=end)
         else:
-            print(msg, file=sys.stderr, end=end, flush=True)
+            with _WRITE_LOCK:  # one write per line: threads (reproduce's gain sets) do not interleave
+                sys.stderr.write(msg + end)
+                sys.stderr.flush()
 
     def _emit(self, msg: str) -> None:
         if self.fn is not None:
