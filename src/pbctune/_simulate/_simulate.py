@@ -103,8 +103,12 @@ _SOLVERS = {
     "kvaerno3": "Kvaerno3",
     "kvaerno4": "Kvaerno4",
     "kvaerno5": "Kvaerno5",
+    "rodas4": "Rodas4",  # pbctune's own Rosenbrock method (pbctune._simulate._rosenbrock), not a diffrax class
 }
 
+
+#: pbctune's Rosenbrock methods: tableau names in `pbctune._simulate._rosenbrock`.
+_ROSENBROCK = {"rodas4": "RODAS4"}
 
 #: Integration outcomes as small integers, from diffrax's public RESULTS comparisons (vmap-safe).
 _SUCCESS, _MAX_STEPS, _OTHER_FAILURE = 0, 1, 2
@@ -156,6 +160,8 @@ def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dt
 
     ``solver``: a name of `_SOLVERS` (the solver is made here, while tracing) or a diffrax solver.
     """
+    if solver in _ROSENBROCK:
+        return _rosenbrock_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0)
     import diffrax
 
     if isinstance(solver, str):
@@ -178,16 +184,31 @@ def _solve_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dt
         )
         ys = sol.ys
         assert ys is not None  # SaveAt(ts=...) always saves
-        # states past a failure are inf: evaluate u and H_d on finite states only
-        ok = jnp.all(jnp.isfinite(ys), axis=-1, keepdims=True)
-        ysafe = jnp.where(ok, ys, y0)
-        u, Hd = jax.vmap(lambda y: (fn.parts(y)[1], closed_loop.Hd_x(y)))(ysafe)
-        u = jnp.where(ok, u, jnp.nan)
-        Hd = jnp.where(ok[:, 0], Hd, jnp.nan)
+        u, Hd = _controls_and_energy(closed_loop, fn, ys, y0)
         steps = [jnp.asarray(sol.stats[k]).astype(jnp.int64) for k in ("num_steps", "num_rejected_steps")]
         return ys, u, Hd, *steps, _result_code(sol.result)  # strongly typed (diffrax's counts are weak)
 
     return jax.vmap(one)(x0)
+
+
+def _controls_and_energy(closed_loop, fn, ys, y0):
+    """``u`` and ``H_d`` on the saved states of one trajectory; NaN past a failure (where states are inf)."""
+    ok = jnp.all(jnp.isfinite(ys), axis=-1, keepdims=True)
+    ysafe = jnp.where(ok, ys, y0)
+    u, Hd = jax.vmap(lambda y: (fn.parts(y)[1], closed_loop.Hd_x(y)))(ysafe)
+    return jnp.where(ok, u, jnp.nan), jnp.where(ok[:, 0], Hd, jnp.nan)
+
+
+def _rosenbrock_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0):
+    """`_solve_batch` with one of pbctune's Rosenbrock methods (one loop over the whole batch)."""
+    from . import _rosenbrock
+
+    tab = getattr(_rosenbrock, _ROSENBROCK[solver])
+    ys, ns, nr, code = _rosenbrock.rosenbrock_solve(
+        fn, x0, ts, rtol, atol, tableau=tab, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax, max_steps=max_steps, dt0=dt0
+    )
+    u, Hd = jax.vmap(lambda y, y0: _controls_and_energy(closed_loop, fn, y, y0))(ys, x0)
+    return ys, u, Hd, ns.astype(jnp.int64), nr.astype(jnp.int64), code.astype(jnp.int64)
 
 
 @cached_jit
@@ -203,7 +224,7 @@ def simulate(
     n_points=501,
     t_eval=None,
     field="plant",
-    solver="kvaerno4",
+    solver="rodas4",
     rtol=1e-6,
     atol=1e-9,
     pcoeff=0.3,
@@ -233,13 +254,16 @@ def simulate(
         ``"plant"``: the plant (14) driven by the control law (the algebraic
         loop in ``ydot`` solved exactly); ``"target"``: ``F_d grad H_d`` (16).
     solver : str or diffrax solver
-        ``"kvaerno4"`` (default), ``"kvaerno5"``, ``"kvaerno3"`` (L-stable
-        ESDIRKs for stiff loops: PERA S1 has a mode near -3300 1/s), or
-        ``"tsit5"``, ``"dopri5"``, ``"dopri8"`` for non-stiff loops; or any
-        diffrax solver instance.
+        ``"rodas4"`` (default): pbctune's Rosenbrock method of order 4 (L-stable,
+        one Jacobian and one factorization per step, no Newton iterations), for
+        stiff loops (PERA S1 has a mode near -3300 1/s); ``"kvaerno4"``,
+        ``"kvaerno5"``, ``"kvaerno3"``: diffrax's L-stable ESDIRKs; ``"tsit5"``,
+        ``"dopri5"``, ``"dopri8"`` for non-stiff loops; or any diffrax solver
+        instance. On PERA and the UR5 Rodas4 is 3-4x faster than Kvaerno4 at
+        the same tolerances, with smaller errors (``benchmarks/simulate.py``).
     rtol, atol : float
-        Tolerances of the step-size controller (and of the implicit solver's
-        Newton iterations). The defaults give errors of about 1e-7 in the state
+        Tolerances of the step-size controller (and of an ESDIRK's Newton
+        iterations). The defaults give errors of about 1e-7 in the state
         on PERA; ``||x - x*||`` is then accurate to about ``rtol ||x*|| + atol``,
         so fit decay rates far into the tail with tighter values (e.g.
         ``rtol=1e-10, atol=1e-13``).
@@ -387,5 +411,5 @@ def _raise_failures(res, nsteps, nrej, ys, ts, x0, max_steps):
         )
     raise PbcError(
         f"the integration of trajectory {bad} (x0 = {x0[bad].tolist()}) reached max_steps={max_steps} "
-        f"{where}. Raise max_steps, loosen rtol/atol, or use an implicit solver (solver='kvaerno4')."
+        f"{where}. Raise max_steps, loosen rtol/atol, or use an implicit solver (solver='rodas4')."
     )

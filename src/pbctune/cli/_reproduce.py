@@ -15,6 +15,7 @@ import numpy as np
 from .._errors import OutputError, PbcError
 from .._util._io import atomic_write_text, check_output_dir
 from .._util._json import jsonable
+from .._util._options import SOLVER_CHOICES
 from .._util._parse import parse_count, parse_positive, parse_vector
 from ._model_source import joint_names, joint_table
 from ._options import add_force_argument, add_model_arguments, seed_type
@@ -360,7 +361,7 @@ def register(subparsers):
     s.add_argument(
         "--solver",
         default=None,
-        choices=["kvaerno3", "kvaerno4", "kvaerno5", "tsit5", "dopri5", "dopri8"],
+        choices=SOLVER_CHOICES,
         help="integrator (default: pbctune.simulate's, an implicit one: robot closed loops are stiff)",
     )
     s.add_argument("--rtol", default="1e-8", help="relative tolerance, 0 < rtol < 1 (default 1e-8)")
