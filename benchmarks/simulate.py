@@ -33,6 +33,15 @@ Peers, all measured in this run on the same initial states, for each ``rtol``
   times) on ``--mujoco-n`` trajectories. If no step reaches it, the smallest
   step is timed and its error printed.
 
+* pbctune with each of ``--compare-solvers`` (default ``kvaerno4``, the default
+  solver before Rodas4), same tolerances.
+
+Ratios are given twice: at the same ``rtol`` and, as a work-precision
+comparison, at equal error: the fastest pbctune run over ``rtol`` x 0.1, 0.3, 1,
+3, 10, 30, 100 whose error is at most the peer's (pbctune's error estimate is
+conservative: at the same ``rtol`` its error is often 10-40x smaller than
+LSODA's).
+
 Error: max over saved times and state entries of ``|x - x_ref|`` in ``(q, p)``
 (MuJoCo's ``qvel`` mapped to ``p = M(q) qdot`` with pbctune's ``M``), against
 scipy Radau at ``rtol = 1e-11, atol = 1e-13`` on the first ``--ref-n``
@@ -60,6 +69,10 @@ from pbctune._simulate._field import closed_loop_field
 S1 = {"kp": [5.0, 15.0, 20.0], "ki": [200.0, 250.0, 350.0]}
 Q_PERA = [-1.8, 1.57, 0.78]
 Q_ROBOT = {"ur5": [0.0, -1.2, 1.5, -1.9, -1.57, 0.0], "panda": [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]}
+
+
+#: pbctune's tolerances tried, as multiples of the peer's rtol, for the equal-error comparison.
+LADDER = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 
 
 def _load():
@@ -193,30 +206,56 @@ def run_problem(name, args):
         except ImportError as exc:
             print(f"MuJoCo skipped: {exc}")
     rows = []
+    runs = {}
+
+    def run_pb(rtol, solver=None):
+        """pbctune at ``rtol`` (atol = rtol / 100): (traj/s warm, error, first call s, stats), memoized."""
+        key = (rtol, solver)
+        if key not in runs:
+            opts = dict(t_eval=ts, rtol=rtol, atol=rtol / 100.0)
+            if solver:
+                opts["solver"] = solver
+            t0 = time.perf_counter()
+            pbctune.simulate(cl, x0, **opts)
+            t_first = time.perf_counter() - t0
+            t_pb, res = _best(lambda: pbctune.simulate(cl, x0, **opts), args.repeats)
+            runs[key] = (k / t_pb, np.abs(res.x[:nref] - x_ref).max(), t_first, res.stats)
+        return runs[key]
+
+    def matched(rtol, err_peer):
+        """The fastest pbctune run, over rtol x LADDER, whose error is at most the peer's: (ratio base, rtol)."""
+        best = None
+        for f in LADDER:
+            r_pb, e_pb, _, _ = run_pb(rtol * f, args.solver)
+            if e_pb <= err_peer and (best is None or r_pb > best[0]):
+                best = (r_pb, rtol * f)
+        return best
+
     for rtol in args.rtols:
         atol = rtol / 100.0
-        opts = dict(t_eval=ts, rtol=rtol, atol=atol)
-        if args.solver:
-            opts["solver"] = args.solver
-        t0 = time.perf_counter()
-        pbctune.simulate(cl, x0, **opts)
-        t_first = time.perf_counter() - t0
-        t_pb, res = _best(lambda: pbctune.simulate(cl, x0, **opts), args.repeats)
-        err_pb = np.abs(res.x[:nref] - x_ref).max()
-        r_pb = k / t_pb
-        st = res.stats
+        r_pb, err_pb, t_first, st = run_pb(rtol, args.solver)
         print(
-            f"rtol={rtol:g} atol={atol:g}\n  pbctune {st['solver']} ({st['field_impl']}): warm {t_pb:.2f} s, "
-            f"{r_pb:.2f} traj/s (first call {t_first:.1f} s; steps mean {st['steps_mean']:.0f}); error {err_pb:.2e}"
+            f"rtol={rtol:g} atol={atol:g}\n  pbctune {st['solver']} ({st['field_impl']}): {r_pb:.2f} traj/s "
+            f"(first call {t_first:.1f} s; steps mean {st['steps_mean']:.0f}); error {err_pb:.2e}"
         )
+        for other in args.compare_solvers:
+            r_o, e_o, tf_o, st_o = run_pb(rtol, other)
+            print(
+                f"  pbctune {st_o['solver']:8s}: {r_o:8.2f} traj/s (first call {tf_o:.1f} s; steps mean "
+                f"{st_o['steps_mean']:.0f}); error {e_o:.2e}  ->  {st['solver']} {r_pb / r_o:5.2f}x"
+            )
+            rows.append((name, rtol, f"pbctune {st_o['solver']}", r_pb / r_o, err_pb, e_o, None))
         ns = min(args.scipy_n, k)
         for method in ("LSODA", "Radau"):
             t_m, y_m = _scipy_loop(rhs, x0[:ns], ts, method, rtol, atol, jac)
             err = np.abs(y_m[: min(nref, ns)] - x_ref[: min(nref, ns)]).max()
             r_m = ns / t_m
-            rows.append((name, rtol, method, r_pb / r_m, err_pb, err))
+            m = matched(rtol, err)
+            rows.append((name, rtol, method, r_pb / r_m, err_pb, err, m and (m[0] / r_m, m[1])))
+            at = f"; at equal error (pbctune rtol {m[1]:g}) {m[0] / r_m:6.1f}x" if m else ""
             print(
-                f"  scipy {method:5s} loop ({ns}): {r_m:8.3f} traj/s, error {err:.2e}  ->  pbctune {r_pb / r_m:6.1f}x"
+                f"  scipy {method:5s} loop ({ns}): {r_m:8.3f} traj/s, error {err:.2e}  ->  pbctune "
+                f"{r_pb / r_m:6.1f}x{at}"
             )
         if mj_model is not None:
             import mujoco
@@ -234,7 +273,10 @@ def run_problem(name, args):
                 nm = min(args.mujoco_n, k)
                 t_m, _ = _mujoco_run(mj_model, x0[:nm], ts, dt, integ, n)
                 r_m = nm / t_m
-                rows.append((name, rtol, f"MuJoCo {integ_name} dt={dt:g}", r_pb / r_m, err_pb, err))
+                m = matched(rtol, err)
+                rows.append(
+                    (name, rtol, f"MuJoCo {integ_name} dt={dt:g}", r_pb / r_m, err_pb, err, m and (m[0] / r_m, m[1]))
+                )
                 reached = "reaches" if err <= err_pb else "does NOT reach"
                 print(
                     f"  MuJoCo {integ_name} dt={dt:g} ({nm}): {r_m:8.3f} traj/s, error {err:.2e} ({reached} "
@@ -256,6 +298,12 @@ def main(argv=None):
     ap.add_argument("--mujoco-dts", nargs="+", type=float, default=[1e-3, 5e-4, 2e-4, 1e-4, 5e-5, 2e-5, 1e-5])
     ap.add_argument("--n-points", type=int, default=301)
     ap.add_argument("--solver", default=None, help="pbctune solver (default: simulate's default)")
+    ap.add_argument(
+        "--compare-solvers",
+        nargs="*",
+        default=["kvaerno4"],
+        help="other pbctune solvers timed in the same run (default: kvaerno4, the default before Rodas4)",
+    )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-mujoco", action="store_true")
@@ -271,8 +319,10 @@ def main(argv=None):
     for name in args.problems:
         rows += run_problem(name, args)
     print("\nsummary: trajectories/s of pbctune over each peer (error: pbctune, peer)")
-    for name, rtol, peer, ratio, e_pb, e_peer in rows:
-        print(f"  {name:6s} rtol={rtol:<6g} {peer:28s} {ratio:8.2f}x   ({e_pb:.1e}, {e_peer:.1e})")
+    print("  (equal error: the fastest pbctune run over rtol x 0.1 ... 100 whose error is at most the peer's)")
+    for name, rtol, peer, ratio, e_pb, e_peer, m in rows:
+        eq = f"   equal error: {m[0]:8.2f}x (pbctune rtol {m[1]:g})" if m else ""
+        print(f"  {name:6s} rtol={rtol:<6g} {peer:28s} {ratio:8.2f}x   ({e_pb:.1e}, {e_peer:.1e}){eq}")
 
 
 if __name__ == "__main__":
