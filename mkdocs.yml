@@ -56,6 +56,7 @@ nav:
       - Uncertain parameters: howto/uncertain.md
       - Read a certificate: howto/read-certificate.md
       - IDA-PBC for an underactuated system: howto/ida-pbc.md
+      - Simulate fast: howto/simulate.md
       - Warm starts and progress: howto/warm-starts.md
   - Gallery: gallery.md
   - Reference:
