@@ -118,11 +118,11 @@ def _dense_search(cert, rc, alpha, level, seed, k=20_000):
     assert fn.batch(F)[0].min() >= level, "a face state lies in the certified set"
 
 
-def _proof_checks(cert, budget_s, seed):
-    """Prove the sharp claim; refute false claims with witnesses."""
+def _proof_checks(cert, budget_s, seed, method="full"):
+    """Prove the sharp claim; refute false claims with witnesses (with the prover ``method``)."""
     cl, fam = cert.closed_loop, cert.families[0]
     sharp, truth = cert.sharp, cert.true_local_rate
-    pf = prove_rate(cert, "sharp", budget_s=budget_s, seed=seed)
+    pf = prove_rate(cert, "sharp", budget_s=budget_s, seed=seed, method=method)
     if pf.status == "proven":
         assert pf.proven_rate <= sharp.rate * (1 + 1e-12) <= truth * (1 + 1e-8)
         assert pf.level <= sharp.level * (1 + 1e-12) and pf.k1 > 0
@@ -132,11 +132,11 @@ def _proof_checks(cert, budget_s, seed):
     for alpha in [1.05 * truth] + ([cert.paper.rate] if cert.paper.rate > truth else []):
         L = lyap if alpha != cert.paper.rate else (fam, np.atleast_1d(cert.paper.epsilon))
         lev = small if L is lyap else 1e-3 * sharp.level
-        w = prove_claim(cl, L, cert.region, alpha, lev, budget_s=60, seed=seed)
-        assert w.status == "refuted", (alpha, w.to_dict())
+        w = prove_claim(cl, L, cert.region, alpha, lev, budget_s=60, seed=seed, method=method)
+        assert w.status == "refuted", (method, alpha, w.to_dict())
         _witness_holds(cert, L, w, alpha, lev, "(c)")
-    w = prove_claim(cl, lyap, cert.region, 0.5 * sharp.rate, 3.0 * sharp.level, budget_s=60, seed=seed)
-    assert w.status == "refuted"
+    w = prove_claim(cl, lyap, cert.region, 0.5 * sharp.rate, 3.0 * sharp.level, budget_s=60, seed=seed, method=method)
+    assert w.status == "refuted", (method, w.to_dict())
     _witness_holds(cert, lyap, w, 0.5 * sharp.rate, 3.0 * sharp.level, "(a)")
     return pf
 
@@ -162,10 +162,11 @@ def test_soundness_fixed_examples(k):
 
 
 @pytest.mark.slow
-def test_proof_fixed_example_slow():
+@pytest.mark.parametrize("method", ["full", "split"])
+def test_proof_fixed_example_slow(method):
     """The fixed example's sharp claim proven (or inconclusive), false claims refuted (minutes on 2 cores)."""
     cert = _check(0, seed=10, full=True, with_kd=True, n_structures=N_STRUCTURES)
-    _proof_checks(cert, budget_s=300, seed=10)
+    _proof_checks(cert, budget_s=300, seed=10, method=method)
 
 
 @pytest.mark.slow
@@ -184,8 +185,14 @@ def test_soundness_random_systems_slow(k, seed, full, with_kd):
 
 @pytest.mark.slow
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(k=st.integers(0, N_STRUCTURES - 1), seed=st.integers(0, 2**31 - 1), full=st.booleans(), with_kd=st.booleans())
-def test_proofs_random_systems_slow(k, seed, full, with_kd):
+@given(
+    k=st.integers(0, N_STRUCTURES - 1),
+    seed=st.integers(0, 2**31 - 1),
+    full=st.booleans(),
+    with_kd=st.booleans(),
+    method=st.sampled_from(["full", "split"]),
+)
+def test_proofs_random_systems_slow(k, seed, full, with_kd, method):
     cert = _check(k, seed, full, with_kd, N_STRUCTURES)
     if cert is not None:
-        _proof_checks(cert, budget_s=120, seed=seed % 1000)
+        _proof_checks(cert, budget_s=120, seed=seed % 1000, method=method)
