@@ -17,7 +17,9 @@ the saving that matters.
 Measured and not kept: a W-method (ROS34PW2, Rang and Angermann 2005, order 3), whose order
 survives a Jacobian reused over several steps. Reusing it every 4 steps halved its cost per
 step on the UR5, but it needed 3x the steps of Rodas4 for a larger error, so it ended up
-slower at rtol 1e-6 and 1e-8.
+slower at rtol 1e-6 and 1e-8. Nor did a Jacobian in two column blocks, ``q`` and ``p`` (so that
+the momentum tangents skip the kinematics): it was 10-20 % slower inside the integrator than one
+``jax.jacfwd`` on the UR5.
 
 The whole batch is integrated by one ``lax.while_loop`` (not a ``vmap`` of a
 per-trajectory loop): every trajectory keeps its own time, step and saved-time pointer,
