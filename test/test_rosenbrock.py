@@ -156,3 +156,15 @@ def test_simulate_failures_with_rodas4_name_the_cause(pera_s1):
     cl = pbctune.pid_pbc(sysm, kp=1.0, ki=1.0, q_star=[0.0])
     with pytest.raises(ModelError, match="step size collapsed"):
         pbctune.simulate(cl, [[0.0, 0.1], [1.1, 5.0]], max_steps=5000)
+
+
+def test_long_steps_fill_every_saved_time_they_pass_and_dtmax_bounds_them():
+    ts = jnp.linspace(0.0, 5.0, 1001)
+    x0 = jnp.array([[1.0, 2.0]])
+    decay = lambda y: -jnp.array([1.0, 3.0]) * y  # noqa: E731
+    ys, ns, _, code = jax.jit(lambda x: rosenbrock_solve(decay, x, ts, 1e-4, 1e-7))(x0)
+    assert int(code[0]) == SUCCESS and int(ns[0]) < 100  # steps span many of the 1,000 saved intervals
+    exact = np.asarray(x0)[0] * np.exp(-np.outer(np.asarray(ts), [1.0, 3.0]))
+    assert np.abs(np.asarray(ys)[0] - exact).max() < 1e-4
+    _, ns2, _, _ = jax.jit(lambda x: rosenbrock_solve(decay, x, ts, 1e-4, 1e-7, dtmax=0.01))(x0)
+    assert int(ns2[0]) >= 500
