@@ -1,4 +1,4 @@
-"""pbctune's Rosenbrock integrator (Rodas4): order, continuous extension, stiffness, failures, batching."""
+"""pbctune's Rosenbrock integrators (Rodas4, Rodas5): order, continuous extension, stiffness, failures, batching."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from scipy.linalg import expm
 
 import pbctune
 from pbctune._errors import ModelError, PbcError
-from pbctune._simulate._rosenbrock import FAILURE, MAX_STEPS, RODAS4, SUCCESS, _dense, _step, rosenbrock_solve
+from pbctune._simulate._rosenbrock import FAILURE, MAX_STEPS, RODAS4, RODAS5, SUCCESS, _dense, _step, rosenbrock_solve
 
 
 def _vdp(x):
@@ -21,7 +21,8 @@ def _vdp(x):
 
 _fb = jax.vmap(_vdp)
 _jb = jax.vmap(jax.jacfwd(_vdp))
-_step_jit = jax.jit(lambda y, h: _step(RODAS4, _fb, _jb(y), y, _fb(y), h))
+_STEP = {tab.name: jax.jit(lambda y, h, tab=tab: _step(tab, _fb, _jb(y), y, _fb(y), h)) for tab in (RODAS4, RODAS5)}
+_TABS = pytest.mark.parametrize("tab", [RODAS4, RODAS5], ids=lambda t: t.name)
 
 
 def _vdp_exact(t1, y0=(2.0, 0.0)):
@@ -31,45 +32,50 @@ def _vdp_exact(t1, y0=(2.0, 0.0)):
     return sol.y[:, -1]
 
 
-def test_fixed_step_global_order_is_four():
+@_TABS
+def test_fixed_step_global_order(tab):
     ref = _vdp_exact(1.0)
     errs = []
-    for n in (10, 20, 40, 80):
+    for n in (5, 10, 20, 40):
         y = jnp.array([[2.0, 0.0]])
         for _ in range(n):
-            y = _step_jit(y, jnp.array([1.0 / n]))[0]
+            y = _STEP[tab.name](y, jnp.array([1.0 / n]))[0]
         errs.append(np.abs(np.asarray(y)[0] - ref).max())
     orders = np.log2(np.asarray(errs[:-1]) / np.asarray(errs[1:]))
-    assert np.all((orders > 3.8) & (orders < 4.5)), orders
+    assert np.all((orders > tab.order - 0.2) & (orders < tab.order + 0.5)), orders
 
 
-def test_error_estimate_is_of_the_embedded_order_and_bounds_the_local_error():
+@_TABS
+def test_error_estimate_is_of_the_embedded_order_and_bounds_the_local_error(tab):
     est, loc = [], []
     for h in (0.1, 0.05, 0.025, 0.0125):
         y0 = jnp.array([[2.0, 0.0]])
-        y1, e, _, _ = _step_jit(y0, jnp.array([h]))
+        y1, e, _ = _STEP[tab.name](y0, jnp.array([h]))
         est.append(np.abs(np.asarray(e)).max())
         loc.append(np.abs(np.asarray(y1)[0] - _vdp_exact(h)).max())
-    # the estimate is the local error of the order-3 embedded solution (O(h^4)); the order-4 solution's
-    # local error is O(h^5) and smaller (local extrapolation)
+    # the estimate is the local error of the embedded solution of order p - 1 (O(h^p)); the order-p
+    # solution's local error is O(h^(p+1)) and smaller (local extrapolation)
     assert np.all(np.asarray(loc) < np.asarray(est))
     r_est = np.log2(est[-2] / est[-1])
-    r_loc = np.log2(loc[-2] / loc[-1])
-    assert 3.5 < r_est < 4.5 and 4.5 < r_loc < 5.5, (r_est, r_loc)
+    assert tab.order - 0.5 < r_est < tab.order + 0.5, r_est
+    if tab.order == 4:  # Rodas5's local errors reach the reference's accuracy before their asymptotic range
+        r_loc = np.log2(loc[-2] / loc[-1])
+        assert 4.5 < r_loc < 5.5, r_loc
 
 
-def test_continuous_extension_interpolates_and_is_third_order():
+@_TABS
+def test_continuous_extension_interpolates_to_its_order(tab):
     errs = []
     for h in (0.1, 0.05, 0.025, 0.0125):
         y0 = jnp.array([[2.0, 0.0]])
-        y1, _, K1, K2 = _step_jit(y0, jnp.array([h]))
+        y1, _, Ks = _STEP[tab.name](y0, jnp.array([h]))
         # its ends are the step's ends, exactly
-        np.testing.assert_array_equal(_dense(y0, y1, K1, K2, jnp.array([0.0])), y0)
-        np.testing.assert_allclose(_dense(y0, y1, K1, K2, jnp.array([1.0])), y1, rtol=0, atol=1e-15)
-        ym = _dense(y0, y1, K1, K2, jnp.array([0.37]))
+        np.testing.assert_array_equal(_dense(y0, y1, Ks, jnp.array([0.0])), y0)
+        np.testing.assert_allclose(_dense(y0, y1, Ks, jnp.array([1.0])), y1, rtol=0, atol=1e-15)
+        ym = _dense(y0, y1, Ks, jnp.array([0.37]))
         errs.append(np.abs(np.asarray(ym)[0] - _vdp_exact(0.37 * h)).max())
-    # local interpolation error O(h^4): ratios approach 16
-    assert np.log2(errs[-2] / errs[-1]) > 3.5, errs
+    # local interpolation error O(h^order) (extension of order - 1): Rodas4 ratios approach 16, Rodas5's 32
+    assert np.log2(errs[-2] / errs[-1]) > tab.order - 0.5, errs
 
 
 def _linear_stiff():
@@ -79,12 +85,15 @@ def _linear_stiff():
     return A
 
 
-def test_stiff_linear_system_matches_expm_with_few_steps():
+@_TABS
+def test_stiff_linear_system_matches_expm_with_few_steps(tab):
     A = _linear_stiff()
     Aj = jnp.asarray(A)
     ts = np.linspace(0.0, 2.0, 21)
     x0 = np.array([[1.0, -0.5, 2.0], [0.0, 1.0, 0.0]])
-    ys, ns, nr, code = jax.jit(lambda x: rosenbrock_solve(lambda y: Aj @ y, x, jnp.asarray(ts), 1e-8, 1e-10))(x0)
+    ys, ns, nr, code = jax.jit(
+        lambda x: rosenbrock_solve(lambda y: Aj @ y, x, jnp.asarray(ts), 1e-8, 1e-10, tableau=tab)
+    )(x0)
     exact = np.stack([[expm(A * t) @ xi for t in ts] for xi in x0])
     assert np.all(np.asarray(code) == SUCCESS)
     assert np.abs(np.asarray(ys) - exact).max() < 1e-7
@@ -118,16 +127,19 @@ def test_batch_rows_are_independent_and_duplicate_saved_times_are_filled():
     assert np.abs(np.asarray(ys)[1, 2:-2] - exact).max() < 1e-8
 
 
-def test_blow_up_is_a_failure_and_a_small_budget_is_max_steps():
+@_TABS
+def test_blow_up_is_a_failure_and_a_small_budget_is_max_steps(tab):
     ts = jnp.linspace(0.0, 2.0, 5)
     x0 = jnp.array([[1.0], [-1.0]])  # x' = x^2: the first row blows up at t = 1, the second decays
-    ys, ns, nr, code = jax.jit(lambda x: rosenbrock_solve(lambda y: y * y, x, ts, 1e-6, 1e-9))(x0)
+    ys, ns, nr, code = jax.jit(lambda x: rosenbrock_solve(lambda y: y * y, x, ts, 1e-6, 1e-9, tableau=tab))(x0)
     code = np.asarray(code)
     assert code[0] == FAILURE and code[1] == SUCCESS
     ys = np.asarray(ys)
     assert np.all(np.isinf(ys[0, 3:])) and np.all(np.isfinite(ys[0, :2]))  # states past the failure are inf
     np.testing.assert_allclose(ys[1, :, 0], -1.0 / (1.0 + np.asarray(ts)), rtol=1e-6)
-    _, ns2, _, code2 = jax.jit(lambda x: rosenbrock_solve(lambda y: -y, x, ts, 1e-10, 1e-12, max_steps=5))(x0)
+    _, ns2, _, code2 = jax.jit(lambda x: rosenbrock_solve(lambda y: -y, x, ts, 1e-10, 1e-12, max_steps=5, tableau=tab))(
+        x0
+    )
     assert np.all(np.asarray(code2) == MAX_STEPS) and np.all(np.asarray(ns2) == 5)
 
 
@@ -136,16 +148,19 @@ def pera_s1():
     return pbctune.pid_pbc(pbctune.models.pera(), [5.0, 15.0, 20.0], [200.0, 250.0, 350.0], q_star=[-1.8, 1.57, 0.78])
 
 
-def test_simulate_with_rodas4_matches_kvaerno5_on_pera(pera_s1):
+def test_simulate_with_rodas_matches_kvaerno5_on_pera(pera_s1):
     x0 = np.array([[-1.3, 1.2, 1.1, 0, 0, 0], [-2.1, 1.9, 0.5, 0.1, -0.2, 0.3]])
-    a = pbctune.simulate(pera_s1, x0, 3.0, n_points=61, rtol=1e-10, atol=1e-12)
     b = pbctune.simulate(pera_s1, x0, 3.0, n_points=61, rtol=1e-10, atol=1e-12, solver="kvaerno5")
-    assert a.stats["solver"] == "Rodas4" and b.stats["solver"] == "Kvaerno5"
-    assert np.abs(a.x - b.x).max() < 1e-8
-    assert a.stats["steps_mean"] > 0 and np.isfinite(a.Hd).all() and np.isfinite(a.u).all()
+    assert b.stats["solver"] == "Kvaerno5"
+    for solver, name in ((None, "Rodas5"), ("rodas4", "Rodas4")):
+        kw = {} if solver is None else {"solver": solver}
+        a = pbctune.simulate(pera_s1, x0, 3.0, n_points=61, rtol=1e-10, atol=1e-12, **kw)
+        assert a.stats["solver"] == name  # Rodas5 is the default
+        assert np.abs(a.x - b.x).max() < 1e-8
+        assert a.stats["steps_mean"] > 0 and np.isfinite(a.Hd).all() and np.isfinite(a.u).all()
 
 
-def test_simulate_failures_with_rodas4_name_the_cause(pera_s1):
+def test_simulate_failures_with_rodas_name_the_cause(pera_s1):
     x0 = np.array([-1.3, 1.2, 1.1, 0, 0, 0])
     with pytest.raises(PbcError, match="reached max_steps=3.*Raise max_steps"):
         pbctune.simulate(pera_s1, x0, 3.0, max_steps=3)

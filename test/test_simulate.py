@@ -111,7 +111,7 @@ def test_batched_diffrax_agrees_with_scipy(pera_sims, name):
         assert err <= 2e-8, (name, i, err)
     # the default tolerances (same compiled program, traced rtol/atol) are accurate to ~1e-7
     dflt = simulate(cl, sim.x[:, 0], t_eval=sim.t)
-    assert dflt.stats["rtol"] == 1e-6 and dflt.stats["solver"] == "Rodas4"
+    assert dflt.stats["rtol"] == 1e-6 and dflt.stats["solver"] == "Rodas5"
     assert np.abs(dflt.x - sim.x).max() <= 2e-6
     assert dflt.stats["steps_max"] < sim.stats["steps_max"]
 

@@ -27,9 +27,9 @@ def _empirical(cert, n_traj, seed, say):
     truth = cert.true_local_rate
     t_final = float(np.clip(28.0 / truth, 0.5, 400.0))
     say(f"simulating {len(x0)} trajectories for {t_final:.3g} s")
-    # Tight tolerances to resolve the tail down to ~1e-8 of ||x0||. Rodas4 (one Jacobian per step, no Newton
-    # iterations) was 3.5x faster than the 5th-order ESDIRK Kvaerno5 at rtol 1e-9 on PERA S1, with a 20x smaller
-    # error against a Radau reference; the plain I controller is the fallback.
+    # Tight tolerances to resolve the tail down to ~1e-8 of ||x0||. The Rosenbrock method Rodas5 (one Jacobian
+    # per step, no Newton iterations) was 6x faster than the ESDIRK Kvaerno5 at rtol 1e-9 on PERA S1, with a
+    # 40x smaller error against a Radau reference; the plain I controller is the fallback.
     rtol, atol = 1e-9, 1e-12
     bar = say.counter("simulated trajectories") if hasattr(say, "counter") else None
     if bar is not None:
@@ -48,7 +48,7 @@ def _empirical(cert, n_traj, seed, say):
                 n_points=801,
                 rtol=rtol,
                 atol=atol,
-                solver="rodas4",
+                solver="rodas5",
                 progress=bar or False,
                 **step_control,
             )

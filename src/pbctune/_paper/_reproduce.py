@@ -36,7 +36,7 @@ def _simulate_like(cert, cl, x0, t_final):
 
     ref = cert.simulation
     k, n_points, rtol, atol = 1, 801, 1e-10, 1e-13
-    solver = "rodas4"
+    solver = "rodas5"
     control = {}
     if ref is not None:
         k = int(ref.stats.get("batch", ref.x.shape[0]))  # the compiled batch size (simulate pads batches)

@@ -12,7 +12,9 @@ and no iterations: each stage is one linear solve with the same matrix
 
 (the transformed form of Hairer and Wanner, *Solving ODEs II*, (IV.7.25), for autonomous
 fields). On the UR5 the Jacobian costs about 12 field evaluations (measured), so this is
-the saving that matters.
+the saving that matters, and why the higher order pays: Rodas5 (8 stages, order 5) takes
+half the steps of Rodas4 (6 stages, order 4) at rtol 1e-6 and 0.4x at 1e-8 on the UR5, for
+1.5-2.4x less time on PERA, the UR5 and the Panda.
 
 Measured and not kept: a W-method (ROS34PW2, Rang and Angermann 2005, order 3), whose order
 survives a Jacobian reused over several steps. Reusing it every 4 steps halved its cost per
@@ -36,7 +38,7 @@ from typing import cast
 import jax
 import jax.numpy as jnp
 
-__all__ = ["RODAS4", "RosenbrockTableau", "rosenbrock_solve"]
+__all__ = ["RODAS4", "RODAS5", "RosenbrockTableau", "rosenbrock_solve"]
 
 #: Integration outcomes, as in `pbctune._simulate._simulate`.
 RUNNING, SUCCESS, MAX_STEPS, FAILURE = -1, 0, 1, 2
@@ -59,8 +61,8 @@ class RosenbrockTableau:
     m, e : tuple
         Solution ``x_1 = x_0 + sum_j m_j k_j``; error estimate ``sum_j e_j k_j``.
     dense : tuple of tuples
-        Two rows ``h_1, h_2`` of the method's continuous extension
-        ``x(t_0 + \theta h) = (1-\theta) x_0 + \theta (x_1 + (1-\theta)(K_1 + \theta K_2))``,
+        Rows ``h_1, h_2, ...`` of the method's continuous extension
+        ``x(t_0 + \theta h) = (1-\theta) x_0 + \theta (x_1 + (1-\theta)(K_1 + \theta (K_2 + \theta K_3 ...)))``,
         ``K_r = sum_j h_rj k_j``.
     """
 
@@ -110,6 +112,86 @@ RODAS4 = RosenbrockTableau(
     ),
 )
 
+_R5_A6 = (-14.09640773051259, 6.925207756232704, -41.47510893210728, 2.343771018586405, 24.13215229196062)
+
+#: Rodas5: Di Marzo's 8-stage, L-stable, stiffly accurate method of order 5 (embedded 4), with a
+#: continuous extension of order 4 (Di Marzo, "Rodas5(4)", Geneva 1993; the coefficients as in
+#: OrdinaryDiffEq.jl's tableau).
+RODAS5 = RosenbrockTableau(
+    name="Rodas5",
+    order=5,
+    gamma=0.19,
+    a=(
+        (),
+        (2.0,),
+        (3.040894194418781, 1.041747909077569),
+        (2.576417536461461, 1.62208306077664, -0.9089668560264532),
+        (2.760842080225597, 1.446624659844071, -0.3036980084553738, 0.2877498600325443),
+        _R5_A6,
+        (*_R5_A6, 1.0),
+        (*_R5_A6, 1.0, 1.0),
+    ),
+    c=(
+        (),
+        (-10.31323885133993,),
+        (-21.04823117650003, -7.234992135176716),
+        (32.22751541853323, -4.943732386540191, 19.44922031041879),
+        (-20.69865579590063, -8.816374604402768, 1.260436877740897, -0.7495647613787146),
+        (-46.22004352711257, -17.49534862857472, -289.6389582892057, 93.60855400400906, 318.3822534212147),
+        (
+            34.20013733472935,
+            -14.1553540271769,
+            57.823356409884,
+            25.83362985412365,
+            1.408950972071624,
+            -6.551835421242162,
+        ),
+        (
+            42.57076742291101,
+            -13.80770672017997,
+            93.98938432427124,
+            18.77919633714503,
+            -31.5835918722337,
+            -6.685968952921985,
+            -5.810979938412932,
+        ),
+    ),
+    m=(*_R5_A6, 1.0, 1.0, 1.0),
+    e=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+    dense=(
+        (
+            27.354592673333357,
+            -6.925207756232857,
+            26.40037733258859,
+            0.5635230501052979,
+            -4.699151156849391,
+            -1.6008677469422725,
+            -1.5306074446748028,
+            -1.3929872940716344,
+        ),
+        (
+            44.19024239501722,
+            1.3677947663381929e-13,
+            202.93261852171622,
+            -35.5669339789154,
+            -181.91095152160645,
+            3.4116351403665033,
+            2.5793540257308067,
+            2.2435122582734066,
+        ),
+        (
+            -44.0988150021747,
+            -5.755396159656812e-13,
+            -181.26175034586677,
+            56.99302194811676,
+            183.21182741427398,
+            -7.480257918273637,
+            -5.792426076169686,
+            -5.32503859794143,
+        ),
+    ),
+)
+
 #: Step-size controller constants (as diffrax's PIDController: safety 0.9, factors in [0.2, 10]).
 _SAFETY, _FACMIN, _FACMAX = 0.9, 0.2, 10.0
 
@@ -124,7 +206,7 @@ def _combine(coeffs, ks):
 
 
 def _step(tab, f_b, J, y, f0, h):
-    """One step of every row: ``(y1, err, K1, K2)`` for ``y`` (B, N), ``f0 = f(y)``, ``J = f'(y)``, steps ``h`` (B,)."""
+    """One step of every row: ``(y1, err, Ks)`` for ``y`` (B, N), ``f0 = f(y)``, ``J = f'(y)``, steps ``h`` (B,)."""
     N = y.shape[1]
     W = jnp.eye(N, dtype=y.dtype)[None] / (tab.gamma * h)[:, None, None] - J
     Winv = jnp.linalg.inv(W)  # one factorization per step; the stage solves become products
@@ -133,14 +215,18 @@ def _step(tab, f_b, J, y, f0, h):
     for i in range(tab.stages):
         rhs = f0 if i == 0 else f_b(y + _combine(tab.a[i], ks)) + inv_h * _combine(tab.c[i], ks)
         ks.append(jnp.einsum("bij,bj->bi", Winv, rhs))
-    K1, K2 = (_combine(row, ks) for row in tab.dense)
-    return y + _combine(tab.m, ks), _combine(tab.e, ks), K1, K2
+    Ks = tuple(_combine(row, ks) for row in tab.dense)
+    return y + _combine(tab.m, ks), _combine(tab.e, ks), Ks
 
 
-def _dense(y0, y1, K1, K2, theta):
-    """The continuous extension at ``t_0 + theta h`` (rows)."""
+def _dense(y0, y1, Ks, theta):
+    """The continuous extension at ``t_0 + theta h`` (rows):
+    ``(1-theta) y0 + theta (y1 + (1-theta)(K_1 + theta (K_2 + theta K_3 ...)))``."""
     th = theta[:, None]
-    return (1.0 - th) * y0 + th * (y1 + (1.0 - th) * (K1 + th * K2))
+    inner = Ks[-1]
+    for K in reversed(Ks[:-1]):
+        inner = K + th * inner
+    return (1.0 - th) * y0 + th * (y1 + (1.0 - th) * inner)
 
 
 def _rms(x):
@@ -169,7 +255,7 @@ def rosenbrock_solve(
     rtol,
     atol,
     *,
-    tableau=RODAS4,
+    tableau=None,
     pcoeff=0.3,
     icoeff=0.3,
     dtmax=None,
@@ -189,7 +275,8 @@ def rosenbrock_solve(
         Non-decreasing saved times; integration runs from ``ts[0]`` to ``ts[-1]``.
     rtol, atol : float
         Tolerances of the error estimate (RMS norm, scale ``atol + rtol max(|x_0|, |x_1|)``).
-    tableau : RosenbrockTableau
+    tableau : RosenbrockTableau, optional
+        Default `RODAS5`.
     pcoeff, icoeff : float
         PI step-size control with diffrax's conventions (``pcoeff=0, icoeff=1``: I control).
     dtmax, dt0 : float, optional
@@ -208,6 +295,7 @@ def rosenbrock_solve(
         ``SUCCESS``, ``MAX_STEPS`` or ``FAILURE`` (the step size collapsed, or the field is
         not finite).
     """
+    tableau = RODAS5 if tableau is None else tableau
     f_b = cast(Callable[[jax.Array], jax.Array], jax.vmap(f))
     jac_b = cast(Callable[[jax.Array], jax.Array], jax.vmap(jax.jacfwd(f) if jac is None else jac))
     x0 = jnp.asarray(x0)
@@ -232,14 +320,14 @@ def rosenbrock_solve(
     zero_i = jnp.zeros((B,), jnp.int32)
     state = (jnp.full((B,), ts[0]), h, x0, f0, ys, nxt, zero_i, zero_i, code, jnp.ones((B,), x0.dtype))
 
-    def save(ys, nxt, need, t, hu, y0, y1, K1, K2):
+    def save(ys, nxt, need, t, hu, y0, y1, Ks):
         """Write the continuous extension at every saved time the accepted steps passed."""
 
         def body(c: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
             ys, nxt, need = c
             idx = jnp.minimum(nxt, T - 1)
             theta = jnp.clip((ts[idx] - t) / hu, 0.0, 1.0)
-            val = _dense(y0, y1, K1, K2, theta)
+            val = _dense(y0, y1, Ks, theta)
             ys = ys.at[rows, idx].set(jnp.where(need[:, None], val, ys[rows, idx]))
             nxt = nxt + need
             need = need & (nxt < T) & (ts[jnp.minimum(nxt, T - 1)] <= t + hu)
@@ -255,7 +343,7 @@ def rosenbrock_solve(
         last = h >= remaining
         hu = jnp.where(last, remaining, h)
         hu = jnp.where(active & (hu > 0), hu, 1.0)  # finished rows compute with a harmless step
-        y1, est, K1, K2 = _step(tableau, f_b, jac_b(y), y, fy, hu)
+        y1, est, Ks = _step(tableau, f_b, jac_b(y), y, fy, hu)
         err = _rms(est / (atol + rtol * jnp.maximum(jnp.abs(y), jnp.abs(y1))))
         finite = jnp.isfinite(err) & jnp.all(jnp.isfinite(y1), axis=-1)
         ok = active & finite & (err <= 1.0)
@@ -267,7 +355,7 @@ def rosenbrock_solve(
             h_new = jnp.minimum(h_new, dtmax)
         t_new = jnp.where(ok & last, t_end, t + hu)
         need = ok & (nxt < T) & (ts[jnp.minimum(nxt, T - 1)] <= t_new)
-        ys, nxt = save(ys, nxt, need, t, hu, y, y1, K1, K2)
+        ys, nxt = save(ys, nxt, need, t, hu, y, y1, Ks)
         t = jnp.where(ok, t_new, t)
         y = jnp.where(ok[:, None], y1, y)
         fy = jnp.where(ok[:, None], f_b(y), fy)  # the next step's first stage

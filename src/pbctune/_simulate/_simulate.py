@@ -103,12 +103,13 @@ _SOLVERS = {
     "kvaerno3": "Kvaerno3",
     "kvaerno4": "Kvaerno4",
     "kvaerno5": "Kvaerno5",
-    "rodas4": "Rodas4",  # pbctune's own Rosenbrock method (pbctune._simulate._rosenbrock), not a diffrax class
+    "rodas4": "Rodas4",  # pbctune's own Rosenbrock methods (pbctune._simulate._rosenbrock), not diffrax classes
+    "rodas5": "Rodas5",
 }
 
 
 #: pbctune's Rosenbrock methods: tableau names in `pbctune._simulate._rosenbrock`.
-_ROSENBROCK = {"rodas4": "RODAS4"}
+_ROSENBROCK = {"rodas4": "RODAS4", "rodas5": "RODAS5"}
 
 #: Integration outcomes as small integers, from diffrax's public RESULTS comparisons (vmap-safe).
 _SUCCESS, _MAX_STEPS, _OTHER_FAILURE = 0, 1, 2
@@ -224,7 +225,7 @@ def simulate(
     n_points=501,
     t_eval=None,
     field="plant",
-    solver="rodas4",
+    solver="rodas5",
     rtol=1e-6,
     atol=1e-9,
     pcoeff=0.3,
@@ -254,13 +255,15 @@ def simulate(
         ``"plant"``: the plant (14) driven by the control law (the algebraic
         loop in ``ydot`` solved exactly); ``"target"``: ``F_d grad H_d`` (16).
     solver : str or diffrax solver
-        ``"rodas4"`` (default): pbctune's Rosenbrock method of order 4 (L-stable,
-        one Jacobian and one factorization per step, no Newton iterations), for
-        stiff loops (PERA S1 has a mode near -3300 1/s); ``"kvaerno4"``,
+        ``"rodas5"`` (default) or ``"rodas4"``: pbctune's Rosenbrock methods of
+        order 5 and 4 (L-stable, one Jacobian and one factorization per step, no
+        Newton iterations), for stiff loops (PERA S1 has a mode near -3300 1/s);
+        ``"kvaerno4"``,
         ``"kvaerno5"``, ``"kvaerno3"``: diffrax's L-stable ESDIRKs; ``"tsit5"``,
         ``"dopri5"``, ``"dopri8"`` for non-stiff loops; or any diffrax solver
-        instance. On PERA and the UR5 Rodas4 is 3-4x faster than Kvaerno4 at
-        the same tolerances, with smaller errors (``benchmarks/simulate.py``).
+        instance. On PERA, the UR5 and the Panda Rodas5 is 1.5-2.4x faster than
+        Rodas4 and 4-7x faster than Kvaerno4 at the same tolerances, with
+        smaller errors (``benchmarks/simulate.py``).
     rtol, atol : float
         Tolerances of the step-size controller (and of an ESDIRK's Newton
         iterations). The defaults give errors of about 1e-7 in the state
@@ -411,5 +414,5 @@ def _raise_failures(res, nsteps, nrej, ys, ts, x0, max_steps):
         )
     raise PbcError(
         f"the integration of trajectory {bad} (x0 = {x0[bad].tolist()}) reached max_steps={max_steps} "
-        f"{where}. Raise max_steps, loosen rtol/atol, or use an implicit solver (solver='rodas4')."
+        f"{where}. Raise max_steps, loosen rtol/atol, or use an implicit solver (solver='rodas5')."
     )

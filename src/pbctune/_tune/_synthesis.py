@@ -303,7 +303,7 @@ def _simulation_check(space, theta, cl, x0, cert, target, torque_limit):
     r = float(-lam.real.max())
     t_final = float(np.clip(30.0 / max(min(r, target), 1e-6), 1e-3, 400.0))
     stiff = float(np.abs(lam).max()) * t_final
-    solver = "tsit5" if stiff < 3e4 else "rodas4"
+    solver = "tsit5" if stiff < 3e4 else "rodas5"
     # tight tolerances: the state is (q, p) with |q| ~ |q*|, so the error x - x* is resolved to ~ rtol |q*|
     sim = simulate(cl, X, t_final, n_points=601, solver=solver, rtol=1e-12, atol=1e-14)
     en = sim.error_norm()

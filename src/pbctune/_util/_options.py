@@ -27,8 +27,8 @@ COORDINATE_CHOICES = ("original", "canonical")
 VARIANT_CHOICES = ("corrected", "printed")
 #: The vector field simulated: the plant (14) under the law, or the target form (16).
 FIELD_CHOICES = ("plant", "target")
-#: `simulate`'s solvers by name (pbctune's Rodas4 and diffrax's classes), for the CLI's choices.
-SOLVER_CHOICES = ("dopri5", "dopri8", "kvaerno3", "kvaerno4", "kvaerno5", "rodas4", "tsit5")
+#: `simulate`'s solvers by name (pbctune's Rodas4 and Rodas5, and diffrax's classes), for the CLI's choices.
+SOLVER_CHOICES = ("dopri5", "dopri8", "kvaerno3", "kvaerno4", "kvaerno5", "rodas4", "rodas5", "tsit5")
 #: Parametrizations of a `LyapunovFamily`.
 FAMILY_KINDS = ("phi", "constant", "ATK")
 
