@@ -1,4 +1,4 @@
-"""Batched simulation of closed loops with diffrax."""
+"""Batched simulation of closed loops (pbctune's Rosenbrock methods or diffrax)."""
 
 from __future__ import annotations
 
