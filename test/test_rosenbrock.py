@@ -183,3 +183,21 @@ def test_long_steps_fill_every_saved_time_they_pass_and_dtmax_bounds_them():
     assert np.abs(np.asarray(ys)[0] - exact).max() < 1e-4
     _, ns2, _, _ = jax.jit(lambda x: rosenbrock_solve(decay, x, ts, 1e-4, 1e-7, dtmax=0.01))(x0)
     assert int(ns2[0]) >= 500
+
+
+@_TABS
+def test_stability_function_is_l_stable(tab):
+    """|R(z)| <= 1 on the closed left half plane and R(z) -> 0 as z -> -inf (one step of x' = lambda x)."""
+    rng = np.random.default_rng(5)
+    r = 10.0 ** rng.uniform(-3, 6, 400)
+    phi = rng.uniform(np.pi / 2, 3 * np.pi / 2, 400)
+    z = np.r_[r * np.exp(1j * phi), 1j * 10.0 ** np.linspace(-3, 6, 40), -1e8]
+    # a complex lambda = a + ib as the real system [[a, -b], [b, a]], one step of length h = 1
+    A = np.stack([np.array([[zz.real, -zz.imag], [zz.imag, zz.real]]) for zz in z])
+    Aj = jnp.asarray(A)
+    y0 = jnp.tile(jnp.array([1.0, 0.0]), (len(z), 1))
+    lin = lambda y: jnp.einsum("bij,bj->bi", Aj, y)  # noqa: E731  (each row its own lambda)
+    y1, _, _ = _step(tab, lin, Aj, y0, lin(y0), jnp.ones(len(z)))
+    R = np.linalg.norm(np.asarray(y1), axis=1)
+    assert np.all(R <= 1.0 + 1e-12), (z[np.argmax(R)], R.max())
+    assert R[-1] < 1e-6, R[-1]
