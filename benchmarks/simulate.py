@@ -34,13 +34,13 @@ Peers, all measured in this run on the same initial states, for each ``rtol``
   step is timed and its error printed.
 
 * pbctune with each of ``--compare-solvers`` (default ``kvaerno4``, the default
-  solver before Rodas4), same tolerances.
+  solver before pbctune's Rosenbrock methods), same tolerances.
 
 Ratios are given twice: at the same ``rtol`` and, as a work-precision
 comparison, at equal error: the fastest pbctune run over ``rtol`` x 0.1, 0.3, 1,
 3, 10, 30, 100 whose error is at most the peer's (pbctune's error estimate is
-conservative: at the same ``rtol`` its error is often 10-40x smaller than
-LSODA's).
+conservative: at the same ``rtol`` its error was 50-700x smaller than
+LSODA's on these problems).
 
 Error: max over saved times and state entries of ``|x - x_ref|`` in ``(q, p)``
 (MuJoCo's ``qvel`` mapped to ``p = M(q) qdot`` with pbctune's ``M``), against
@@ -302,7 +302,7 @@ def main(argv=None):
         "--compare-solvers",
         nargs="*",
         default=["kvaerno4"],
-        help="other pbctune solvers timed in the same run (default: kvaerno4, the default before Rodas4)",
+        help="other pbctune solvers timed in the same run (default: kvaerno4, the default before Rodas5)",
     )
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)

@@ -160,6 +160,13 @@ def test_simulate_with_rodas_matches_kvaerno5_on_pera(pera_s1):
         assert a.stats["steps_mean"] > 0 and np.isfinite(a.Hd).all() and np.isfinite(a.u).all()
 
 
+def test_the_cli_offers_every_solver_by_name():
+    from pbctune._simulate._simulate import _SOLVERS
+    from pbctune._util._options import SOLVER_CHOICES
+
+    assert SOLVER_CHOICES == tuple(sorted(_SOLVERS))
+
+
 def test_simulate_failures_with_rodas_name_the_cause(pera_s1):
     x0 = np.array([-1.3, 1.2, 1.1, 0, 0, 0])
     with pytest.raises(PbcError, match="reached max_steps=3.*Raise max_steps"):
@@ -201,3 +208,14 @@ def test_stability_function_is_l_stable(tab):
     R = np.linalg.norm(np.asarray(y1), axis=1)
     assert np.all(R <= 1.0 + 1e-12), (z[np.argmax(R)], R.max())
     assert R[-1] < 1e-6, R[-1]
+
+
+def test_saved_times_repeated_at_an_odd_end_are_all_written():
+    decay = lambda y: -y  # noqa: E731
+    for t_end in (0.3, 0.7, 1.1, 2.9, 10.0 / 3.0):
+        ts = jnp.asarray(np.r_[np.linspace(0.0, t_end, 7), [t_end] * 4])
+        ys, _, _, code = jax.jit(lambda x, ts=ts: rosenbrock_solve(decay, x, ts, 1e-7, 1e-10))(jnp.ones((2, 1)))
+        ys = np.asarray(ys)
+        assert np.all(np.asarray(code) == SUCCESS) and np.all(np.isfinite(ys)), t_end
+        np.testing.assert_array_equal(ys[:, -5:], np.repeat(ys[:, -1:], 5, axis=1))
+        np.testing.assert_allclose(ys[:, -1, 0], np.exp(-t_end), rtol=1e-6)

@@ -220,8 +220,10 @@ def _step(tab, f_b, J, y, f0, h):
 
 
 def _dense(y0, y1, Ks, theta):
-    """The continuous extension at ``t_0 + theta h`` (rows):
-    ``(1-theta) y0 + theta (y1 + (1-theta)(K_1 + theta (K_2 + theta K_3 ...)))``."""
+    """The continuous extension at ``t_0 + theta h`` (rows), in Horner form.
+
+    ``(1-theta) y0 + theta (y1 + (1-theta)(K_1 + theta (K_2 + theta K_3 ...)))``.
+    """
     th = theta[:, None]
     inner = Ks[-1]
     for K in reversed(Ks[:-1]):
@@ -320,8 +322,12 @@ def rosenbrock_solve(
     zero_i = jnp.zeros((B,), jnp.int32)
     state = (jnp.full((B,), ts[0]), h, x0, f0, ys, nxt, zero_i, zero_i, code, jnp.ones((B,), x0.dtype))
 
-    def save(ys, nxt, need, t, hu, y0, y1, Ks):
-        """Write the continuous extension at every saved time the accepted steps passed."""
+    def save(ys, nxt, need, t, t_new, hu, y0, y1, Ks):
+        """Write the continuous extension at every saved time in ``(t, t_new]`` of the accepted steps.
+
+        ``t_new`` is ``t_end`` itself on a last step (``t + hu`` may round below it), so saved times
+        repeated at the end are all written.
+        """
 
         def body(c: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
             ys, nxt, need = c
@@ -330,7 +336,7 @@ def rosenbrock_solve(
             val = _dense(y0, y1, Ks, theta)
             ys = ys.at[rows, idx].set(jnp.where(need[:, None], val, ys[rows, idx]))
             nxt = nxt + need
-            need = need & (nxt < T) & (ts[jnp.minimum(nxt, T - 1)] <= t + hu)
+            need = need & (nxt < T) & (ts[jnp.minimum(nxt, T - 1)] <= t_new)
             return ys, nxt, need
 
         ys, nxt, _ = jax.lax.while_loop(lambda c: jnp.any(c[2]), body, (ys, nxt, need))
@@ -355,7 +361,7 @@ def rosenbrock_solve(
             h_new = jnp.minimum(h_new, dtmax)
         t_new = jnp.where(ok & last, t_end, t + hu)
         need = ok & (nxt < T) & (ts[jnp.minimum(nxt, T - 1)] <= t_new)
-        ys, nxt = save(ys, nxt, need, t, hu, y, y1, Ks)
+        ys, nxt = save(ys, nxt, need, t, t_new, hu, y, y1, Ks)
         t = jnp.where(ok, t_new, t)
         y = jnp.where(ok[:, None], y1, y)
         fy = jnp.where(ok[:, None], f_b(y), fy)  # the next step's first stage

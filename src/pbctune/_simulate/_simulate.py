@@ -16,6 +16,7 @@ from .._util._batch import chunks, pow2_bucket
 from .._util._options import check_choice
 from .._util._program_cache import cached_jit
 from ._field import closed_loop_field, describe_field
+from ._rosenbrock import RODAS4, RODAS5, rosenbrock_solve
 
 __all__ = ["SimulationResult", "simulate"]
 
@@ -94,7 +95,7 @@ class SimulationResult:
         return out
 
 
-#: The solvers by name: diffrax's class names. diffrax is imported only where a program is traced (a
+#: The solvers by name: diffrax's class names, and the names of pbctune's own (below). diffrax is imported only where a program is traced (a
 #: warm start runs the saved simulation program without it: about 0.4 s of every command's start).
 _SOLVERS = {
     "tsit5": "Tsit5",
@@ -103,13 +104,11 @@ _SOLVERS = {
     "kvaerno3": "Kvaerno3",
     "kvaerno4": "Kvaerno4",
     "kvaerno5": "Kvaerno5",
-    "rodas4": "Rodas4",  # pbctune's own Rosenbrock methods (pbctune._simulate._rosenbrock), not diffrax classes
-    "rodas5": "Rodas5",
 }
 
-
-#: pbctune's Rosenbrock methods: tableau names in `pbctune._simulate._rosenbrock`.
-_ROSENBROCK = {"rodas4": "RODAS4", "rodas5": "RODAS5"}
+#: pbctune's own Rosenbrock methods (`pbctune._simulate._rosenbrock`), by name.
+_ROSENBROCK = {"rodas4": RODAS4, "rodas5": RODAS5}
+_SOLVERS.update({name: tab.name for name, tab in _ROSENBROCK.items()})
 
 #: Integration outcomes as small integers, from diffrax's public RESULTS comparisons (vmap-safe).
 _SUCCESS, _MAX_STEPS, _OTHER_FAILURE = 0, 1, 2
@@ -202,11 +201,18 @@ def _controls_and_energy(closed_loop, fn, ys, y0):
 
 def _rosenbrock_batch(closed_loop, fn, solver, x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0):
     """`_solve_batch` with one of pbctune's Rosenbrock methods (one loop over the whole batch)."""
-    from . import _rosenbrock
-
-    tab = getattr(_rosenbrock, _ROSENBROCK[solver])
-    ys, ns, nr, code = _rosenbrock.rosenbrock_solve(
-        fn, x0, ts, rtol, atol, tableau=tab, pcoeff=pcoeff, icoeff=icoeff, dtmax=dtmax, max_steps=max_steps, dt0=dt0
+    ys, ns, nr, code = rosenbrock_solve(
+        fn,
+        x0,
+        ts,
+        rtol,
+        atol,
+        tableau=_ROSENBROCK[solver],
+        pcoeff=pcoeff,
+        icoeff=icoeff,
+        dtmax=dtmax,
+        max_steps=max_steps,
+        dt0=dt0,
     )
     u, Hd = jax.vmap(lambda y, y0: _controls_and_energy(closed_loop, fn, y, y0))(ys, x0)
     return ys, u, Hd, ns.astype(jnp.int64), nr.astype(jnp.int64), code.astype(jnp.int64)
@@ -258,10 +264,9 @@ def simulate(
         ``"rodas5"`` (default) or ``"rodas4"``: pbctune's Rosenbrock methods of
         order 5 and 4 (L-stable, one Jacobian and one factorization per step, no
         Newton iterations), for stiff loops (PERA S1 has a mode near -3300 1/s);
-        ``"kvaerno4"``,
-        ``"kvaerno5"``, ``"kvaerno3"``: diffrax's L-stable ESDIRKs; ``"tsit5"``,
-        ``"dopri5"``, ``"dopri8"`` for non-stiff loops; or any diffrax solver
-        instance. On PERA, the UR5 and the Panda Rodas5 is 1.5-2.4x faster than
+        ``"kvaerno4"``, ``"kvaerno5"``, ``"kvaerno3"``: diffrax's L-stable
+        ESDIRKs; ``"tsit5"``, ``"dopri5"``, ``"dopri8"`` for non-stiff loops; or
+        any diffrax solver instance. On PERA, the UR5 and the Panda Rodas5 is 1.5-2.4x faster than
         Rodas4 and 4-7x faster than Kvaerno4 at the same tolerances, with
         smaller errors (``benchmarks/simulate.py``).
     rtol, atol : float
@@ -414,5 +419,5 @@ def _raise_failures(res, nsteps, nrej, ys, ts, x0, max_steps):
         )
     raise PbcError(
         f"the integration of trajectory {bad} (x0 = {x0[bad].tolist()}) reached max_steps={max_steps} "
-        f"{where}. Raise max_steps, loosen rtol/atol, or use an implicit solver (solver='rodas5')."
+        f"{where}. Raise max_steps, loosen rtol/atol, or, with an explicit solver, use the default implicit one (solver='rodas5')."
     )
