@@ -262,6 +262,11 @@ class _Session:
         return st, kinds, w
 
 
+#: rounds of split, re-screen and re-confirm for leaves that fail in arb (midpoint-radius balls are wider than the
+#: screen's endpoint intervals on large boxes); the deadline bounds them all
+MAX_DEPTH = 8
+
+
 def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=False, depth=0):
     """Arb re-proof of every leaf; failed leaves are split, re-screened and re-confirmed (3 levels).
 
@@ -272,7 +277,7 @@ def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=Fals
     bad = np.nonzero(~res["ok"])[0]
     if len(bad) == 0:
         return k1, k2
-    if depth >= 3 or time.perf_counter() > deadline:
+    if depth >= MAX_DEPTH or time.perf_counter() > deadline:
         return None
     child = pr.refine(tree.take(bad), faces)
     sess.boxes += len(child.lo)

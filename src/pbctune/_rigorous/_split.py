@@ -119,10 +119,12 @@ class SplitProver:
         self.check_point = base.check_point
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
-    def _eval(self, J, lo, hi, bk_cls):
+    def _eval(self, J, lo, hi, bk_cls, s_only=False):
+        """Float bounds of ``J``'s outputs (``S``'s and ``Sd``'s, or ``S``'s alone: ``(S, None)``) and the flags."""
         bk = bk_cls(len(lo))
-        outs = evaluate(J, bk, [bk.from_bounds(lo, hi), bk.exact(self.theta)])
-        return [_bounds(bk, v) for v in outs], np.asarray(bk.invalid)
+        outs = evaluate(J, bk, [bk.from_bounds(lo, hi), bk.exact(self.theta)], outputs=[0] if s_only else None)
+        res = [_bounds(bk, v) for v in outs]
+        return (res + [None]) if s_only else res, np.asarray(bk.invalid)
 
     def is_near(self, lo, hi):
         w = np.max((hi - lo) / self.hq, axis=1)
@@ -159,8 +161,13 @@ class SplitProver:
         p_hat, free = self._faces_setup(K, fj, fs)
         Ulo, Uhi = np.where(free, -hp, p_hat), np.where(free, hp, p_hat)
         P2 = np.vstack([p_hat, p_hat])
-        (S, Sd), bad0 = self._eval(self.base.J0, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls)
-        (gS, gSd), bad1 = self._eval(self.base.J1, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls)
+        # the faces' test (drop) needs S alone: Sd, the costlier half of every program, is not evaluated there
+        (S, Sd), bad0 = self._eval(
+            self.base.J0, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls, faces
+        )
+        (gS, gSd), bad1 = self._eval(
+            self.base.J1, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls, faces
+        )
         # Hessians on: the box (p = p_hat), the box x P0 (or the face's p), and, for boxes near 0, the hull with 0
         ni = np.nonzero(near)[0]
         L2, H2 = self._full(
@@ -169,7 +176,7 @@ class SplitProver:
             np.vstack([p_hat, Ulo, p_hat[ni]]),
             np.vstack([p_hat, Uhi, p_hat[ni]]),
         )
-        (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls)
+        (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls, faces)
         bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K]
         bad_hull = np.zeros(K, bool)
         bad_hull[ni] = bad2[2 * K :]
@@ -196,9 +203,11 @@ class SplitProver:
             out = _intersect(nat, (c[0] - dv, c[1] + dv))
             return np.where(free, out[0], 0.0), np.where(free, out[1], 0.0)
 
-        E["s0"], E["sd0"] = value(S, gS), value(Sd, gSd)
-        E["bS"], E["bSd"] = pgrad(gS, HS), pgrad(gSd, HSd)
-        for key, Hm in (("HS", HS), ("HSd", HSd)):  # the near test's blocks, on the hull (NaN where not near)
+        E["s0"], E["bS"] = value(S, gS), pgrad(gS, HS)
+        if not faces:
+            E["sd0"], E["bSd"] = value(Sd, gSd), pgrad(gSd, HSd)
+        # the near test's blocks, on the hull (NaN where not near; none on faces)
+        for key, Hm in () if faces else (("HS", HS), ("HSd", HSd)):
             for part, ix in (("_ee", (slice(0, n), slice(0, n))), ("_pe", (slice(n, 2 * n), slice(0, n)))):
                 lo_, hi_ = np.full((K, n, n), np.nan), np.full((K, n, n), np.nan)
                 lo_[ni], hi_[ni] = Hm[0][(slice(2 * K, None),) + ix], Hm[1][(slice(2 * K, None),) + ix]

@@ -127,10 +127,10 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
     ehi = np.where(near[:, None], np.maximum(hi, 0.0), hi)
 
-    def ev(J, L, H):
+    def ev(J, L, H):  # S's and Sd's outputs; on faces S's alone (Sd: None), as in the screen
         bk = ArbBackend(len(L))
-        outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)])
-        return outs, bk.invalid
+        outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if faces else None)
+        return (outs + [None]) if faces else outs, bk.invalid
 
     Z2 = np.vstack([p_hat, p_hat])
     (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
@@ -214,8 +214,8 @@ def _leaf(D, t, kind, A2, C, k1_floor):
             out.append(_meet(g[t, n + i], mv))
         return out
 
-    s0, sd0 = val(S, gS), val(Sd, gSd)
-    bS, bSd = pg(gS, HS), pg(gSd, HSd)
+    s0, bS = val(S, gS), pg(gS, HS)
+    sd0, bSd = (arb(0), [arb(0)] * n) if faces else (val(Sd, gSd), pg(gSd, HSd))  # faces: S alone
     if any(x is None for x in [s0, sd0, *bS, *bSd]):
         return None
     assert s0 is not None and sd0 is not None  # (narrowing for the type checker)
