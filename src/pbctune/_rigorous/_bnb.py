@@ -32,7 +32,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ._arb import ArbBackend, arb_precision
-from ._interval import IntervalBackend
+from ._interval import Interval, IntervalBackend
 from ._jaxpr import evaluate, make_closed_jaxpr
 from ._psd import eig_lower_arb, eig_lower_interval
 
@@ -106,19 +106,26 @@ class BoxProver:
         return np.concatenate(outS), np.concatenate(outSd)
 
     # ------------------------------------------------------------ enclosures (numpy screen)
-    def _eval(self, J, lo, hi, bk_cls=IntervalBackend):
+    def _eval(self, J, lo, hi, bk_cls=IntervalBackend, s_only=False):
+        """Enclosures of ``J``'s outputs for ``S`` and ``Sd`` (or, ``s_only``, for ``S`` with NaN for ``Sd``)."""
         bk = bk_cls(len(lo))
         th = bk.exact(self.theta)
-        outs = evaluate(J, bk, [bk.from_bounds(lo, hi), th])
+        outs = evaluate(J, bk, [bk.from_bounds(lo, hi), th], outputs=[0] if s_only else None)
+        if s_only:
+            nan = np.full(outs[0].lo.shape[:1] + tuple(J.jaxpr.outvars[1].aval.shape), np.nan)
+            outs = [outs[0], Interval(nan, nan)]
         return outs, bk.invalid
 
-    def enclose(self, lo, hi, hull: np.ndarray) -> dict:
-        """numpy-interval enclosures for boxes ``[lo, hi]`` (K, d); Hessians on the hull with 0 where ``hull``."""
+    def enclose(self, lo, hi, hull: np.ndarray, s_only: bool = False) -> dict:
+        """numpy-interval enclosures for boxes ``[lo, hi]`` (K, d); Hessians on the hull with 0 where ``hull``.
+
+        ``s_only`` (the faces, whose test needs ``S`` alone): ``Sd``'s enclosures are not computed (NaN).
+        """
         K = len(lo)
         m = 0.5 * (lo + hi)
         r = np.nextafter(np.maximum(hi - m, m - lo), np.inf)
-        (S, Sd), bad0 = self._eval(self.J0, np.vstack([lo, m]), np.vstack([hi, m]))
-        (gS, gSd), bad1 = self._eval(self.J1, lo, hi)
+        (S, Sd), bad0 = self._eval(self.J0, np.vstack([lo, m]), np.vstack([hi, m]), s_only=s_only)
+        (gS, gSd), bad1 = self._eval(self.J1, lo, hi, s_only=s_only)
         out = {
             "m": m,
             "r": r,
@@ -213,14 +220,18 @@ class BoxProver:
         k1s, k2s = [], []
         sub = np.nonzero(kind != "near")[0]
         if len(sub):
+            outs = [0] if np.all(kind[sub] == "drop") else None  # dropped leaves (all of the faces') need S alone
             bk = ArbBackend(2 * len(sub))
-            S, Sd = evaluate(
+            v0 = evaluate(
                 self.J0,
                 bk,
                 [bk.from_bounds(np.vstack([lo[sub], m[sub]]), np.vstack([hi[sub], m[sub]])), bk.exact(self.theta)],
+                outputs=outs,
             )
             bk1 = ArbBackend(len(sub))
-            gS, gSd = evaluate(self.J1, bk1, [bk1.from_bounds(lo[sub], hi[sub]), bk1.exact(self.theta)])
+            v1 = evaluate(self.J1, bk1, [bk1.from_bounds(lo[sub], hi[sub]), bk1.exact(self.theta)], outputs=outs)
+            S, gS = v0[0], v1[0]
+            Sd, gSd = (None, None) if outs else (v0[1], v1[1])
             bad = bk.invalid[: len(sub)] | bk.invalid[len(sub) :] | bk1.invalid
             n = len(sub)
             for t, i in enumerate(sub):
@@ -234,6 +245,7 @@ class BoxProver:
                 if kind[i] == "drop":
                     ok[i] = arb(s_lower) > C
                     continue
+                assert Sd is not None and gSd is not None  # a leaf other than "drop": both were evaluated
                 gV = [gSd[t, j] + A2 * gS[t, j] for j in range(self.d)]
                 Vhi = Sd[n + t] + A2 * S[n + t] + sum((abs(g).upper() * ri[j] for j, g in enumerate(gV)), arb(0))
                 z2max = sum(max(lo[i, j] ** 2, hi[i, j] ** 2) for j in range(self.d))
@@ -393,7 +405,7 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
         for s in range(0, len(lo2), chunk):
             sl = slice(s, s + chunk)
             near = np.zeros(len(lo2[sl]), bool) if faces else self.is_near(lo2[sl], hi2[sl])
-            parts.append(_Tree(lo2[sl], hi2[sl], d2[sl], self.enclose(lo2[sl], hi2[sl], near)))
+            parts.append(_Tree(lo2[sl], hi2[sl], d2[sl], self.enclose(lo2[sl], hi2[sl], near, s_only=faces)))
             examined += len(lo2[sl])
         tree = _Tree.join(parts)
         assert tree is not None  # parts holds the (non-empty) children of the failing boxes
@@ -404,7 +416,7 @@ def _refine(self, sub, faces=False):
     dim = np.argmax((sub.hi - sub.lo) / self.h, axis=1)
     lo2, hi2 = _split(sub.lo, sub.hi, dim)
     near = np.zeros(len(lo2), bool) if faces else self.is_near(lo2, hi2)
-    return _Tree(lo2, hi2, np.concatenate([sub.depth, sub.depth]) + 1, self.enclose(lo2, hi2, near))
+    return _Tree(lo2, hi2, np.concatenate([sub.depth, sub.depth]) + 1, self.enclose(lo2, hi2, near, s_only=faces))
 
 
 def _split_dims(self, fail, alpha, faces):
@@ -435,7 +447,7 @@ def _root(self, faces):
             lo[2 * j, j] = hi[2 * j, j] = -h[j]
             lo[2 * j + 1, j] = hi[2 * j + 1, j] = h[j]
     near = np.zeros(len(lo), bool) if faces else self.is_near(lo, hi)
-    return _Tree(lo, hi, np.zeros(len(lo), int), self.enclose(lo, hi, near))
+    return _Tree(lo, hi, np.zeros(len(lo), int), self.enclose(lo, hi, near, s_only=faces))
 
 
 def _check_point(self, z, alpha, level, faces, prec=128):

@@ -45,7 +45,7 @@ The screen runs on float bounds of numpy intervals (`IntervalBackend`);
 from __future__ import annotations
 
 import time
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -119,7 +119,7 @@ class SplitProver:
         self.check_point = base.check_point
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
-    def _eval(self, J, lo, hi, bk_cls, s_only=False):
+    def _eval(self, J, lo, hi, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:
         """Float bounds of ``J``'s outputs (``S``'s and ``Sd``'s, or ``S``'s alone: ``(S, None)``) and the flags."""
         bk = bk_cls(len(lo))
         outs = evaluate(J, bk, [bk.from_bounds(lo, hi), bk.exact(self.theta)], outputs=[0] if s_only else None)
