@@ -59,6 +59,9 @@ def _cases(rng, n):
     mats += [np.zeros((n, n)), 1e-8 * np.eye(n), -3.0 * np.eye(n), 1e8 * _spd(rng, n, 1e6)]
     T = np.diag(np.full(n, 2.0)) - np.diag(np.ones(n - 1), 1) - np.diag(np.ones(n - 1), -1)
     mats += [T]  # tridiagonal Laplacian
+    # extreme norms: the Sturm sequence's leading minors grow like ||A||^n; unscaled, 1e150 would overflow them
+    # and 1e-150 underflow them (the kernel scales T by a power of two first)
+    mats += [1e150 * (X[0] + X[0].T), 1e-150 * (X[1] + X[1].T), 1e300 * np.eye(n)]
     return np.asarray(mats)
 
 

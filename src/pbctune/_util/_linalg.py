@@ -169,10 +169,14 @@ def sym_eig_min(A):
     r"""Smallest eigenvalue of a small symmetric matrix, fast under `jax.vmap`.
 
     Householder reduction to a tridiagonal ``T`` (orthogonally similar, so
-    backward stable), then bisection on Sturm counts of ``T - sigma I``
-    (the method of LAPACK's ``dstebz``) from the Gershgorin bracket
-    ``[min_i(d_i - |e_{i-1}| - |e_i|), min_i d_i]``, 54 fully unrolled
-    steps. Agrees with `jax.numpy.linalg.eigvalsh` to about ``1e-15 ||A||``
+    backward stable), scaled by a power of two to ``||T|| <= 1`` (exact), then
+    bisection on the Sturm sequence of ``T - sigma I`` (the method of LAPACK's
+    ``dstebz``) from the Gershgorin bracket ``[min_i(d_i - |e_{i-1}| - |e_i|),
+    min_i d_i]``, 54 fully unrolled steps. Each step evaluates the leading
+    minors ``p_i = (d_i - sigma) p_{i-1} - e_{i-1}^2 p_{i-2}`` without a
+    division (an eigenvalue lies below ``sigma`` iff one of them is ``<= 0``:
+    the LDL^T pivots ``p_i / p_{i-1}`` are their ratios); after the scaling
+    they stay within ``3^n``, far from overflow. Agrees with `jax.numpy.linalg.eigvalsh` to about ``1e-15 ||A||``
     and, batched over many 6x6 matrices, is several times faster on a CPU:
     the whole computation is one fused elementwise loop over the batch
     instead of one LAPACK call per matrix.
@@ -197,6 +201,15 @@ def sym_eig_min(A):
     if n > _EIG_KERNEL_MAX:
         return jnp.linalg.eigvalsh(A)[0]
     d, e = _householder_tridiagonal(A)
+    s = None  # a Gershgorin bound of ||T||
+    for i in range(n):
+        r = jnp.abs(d[i]) + (jnp.abs(e[i - 1]) if i > 0 else 0.0) + (jnp.abs(e[i]) if i < n - 1 else 0.0)
+        s = r if s is None else jnp.maximum(s, r)
+    assert s is not None  # n >= 2: the loop ran
+    _, ex = jnp.frexp(s)
+    sc = jnp.ldexp(jnp.ones((), A.dtype), -ex)  # 2^-ex: T sc has ||T sc|| < 1, exactly scaled
+    d = [x * sc for x in d]
+    e = [x * sc for x in e]
     e2 = [x * x for x in e]
     ae = [jnp.abs(x) for x in e]
     lo, hi = None, None
@@ -205,22 +218,18 @@ def sym_eig_min(A):
         lo = d[i] - r if lo is None else jnp.minimum(lo, d[i] - r)
         hi = d[i] if hi is None else jnp.minimum(hi, d[i])
     assert lo is not None and hi is not None  # n >= 2: the loop ran
-    big = e2[0]
-    for x in e2[1:]:
-        big = jnp.maximum(big, x)
     finfo = jnp.finfo(A.dtype)
-    pivmin = finfo.tiny * jnp.maximum(1.0, big)
-    lo = lo - 2.0 * finfo.eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi)) - pivmin
+    lo = lo - 2.0 * finfo.eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi)) - finfo.tiny
     for _ in range(_BISECT_STEPS):
         mid = 0.5 * (lo + hi)
-        # pivots q_i of the LDL^T factorization of T - mid I; an eigenvalue lies below mid iff one of them is
-        # negative (Sylvester). A pivot q <= pivmin counts as negative and divides as q - pivmin < 0: LAPACK's
-        # rule of replacing tiny pivots by -pivmin, with one subtraction instead of a select per step.
-        q = d[0] - mid
-        neg = q <= pivmin
+        # leading minors p_i of T - mid I: an eigenvalue lies below mid iff one of them is <= 0 (their ratios
+        # are the LDL^T pivots; Sylvester). Products instead of the pivots' divisions: 1.4x faster in all.
+        p2 = jnp.ones_like(mid)
+        p1 = d[0] - mid
+        neg = p1 <= 0
         for i in range(1, n):
-            q = (d[i] - mid) - e2[i - 1] / (q - pivmin)
-            neg = neg | (q <= pivmin)
+            p1, p2 = (d[i] - mid) * p1 - e2[i - 1] * p2, p1
+            neg = neg | (p1 <= 0)
         lo = jnp.where(neg, lo, mid)
         hi = jnp.where(neg, mid, hi)
-    return 0.5 * (lo + hi)
+    return jnp.where(s > 0, 0.5 * (lo + hi) / sc, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
