@@ -65,7 +65,7 @@ def _cases(rng, n):
     return np.asarray(mats)
 
 
-@pytest.mark.parametrize("n", [2, 3, 6, 8, 12])
+@pytest.mark.parametrize("n", [2, 3, 6, 8, 9, 12, 14, 16, 20])
 def test_sym_eig_min_equals_lapack(n):
     rng = np.random.default_rng(10 + n)
     A = _cases(rng, n)

@@ -157,8 +157,12 @@ def _householder_tridiagonal(A):
     return d, e
 
 
-#: Largest n for which `sym_eig_min` uses its own kernel (its graph grows like 54 n scalar steps); LAPACK above.
-_EIG_KERNEL_MAX = 8
+#: Largest n for which `sym_eig_min` unrolls its bisection (its graph grows like 54 n scalar steps; above it, a
+#: loop of 54 steps: unrolled, n = 14 compiled in 13 s and ran at half of LAPACK's speed, XLA no longer fusing it)
+_EIG_UNROLL_MAX = 8
+
+#: Largest n for which `sym_eig_min` uses its own kernel (the Householder reduction is unrolled too); LAPACK above.
+_EIG_KERNEL_MAX = 16
 
 #: Bisection steps of `sym_eig_min`: the Gershgorin bracket (at most 4 ||A|| wide) shrinks by 2**-54, to
 #: about 2e-16 ||A||, the rounding level of the Householder reduction.
@@ -172,21 +176,21 @@ def sym_eig_min(A):
     backward stable), scaled by a power of two to ``||T|| <= 1`` (exact), then
     bisection on the Sturm sequence of ``T - sigma I`` (the method of LAPACK's
     ``dstebz``) from the Gershgorin bracket ``[min_i(d_i - |e_{i-1}| - |e_i|),
-    min_i d_i]``, 54 fully unrolled steps. Each step evaluates the leading
+    min_i d_i]``, 54 steps (unrolled up to ``n = 8``, a loop above). Each step evaluates the leading
     minors ``p_i = (d_i - sigma) p_{i-1} - e_{i-1}^2 p_{i-2}`` without a
     division (an eigenvalue lies below ``sigma`` iff one of them is ``<= 0``:
     the LDL^T pivots ``p_i / p_{i-1}`` are their ratios); after the scaling
-    they stay within ``3^n``, far from overflow. Agrees with `jax.numpy.linalg.eigvalsh` to about ``1e-15 ||A||``
-    and, batched over many 6x6 matrices, is several times faster on a CPU:
-    the whole computation is one fused elementwise loop over the batch
-    instead of one LAPACK call per matrix.
+    they stay within ``3^n``, far from overflow. Agrees with `jax.numpy.linalg.eigvalsh` to about
+    ``1e-15 ||A||`` and, batched, is several times faster on a CPU (6x6: 2.6 M matrices/s; 12x12 and 14x14:
+    5.6x and 4.6x LAPACK's ``eigvalsh``): the computation is fused elementwise loops over the batch instead
+    of one LAPACK call per matrix.
 
     Parameters
     ----------
     A : array (n, n)
-        Symmetric (only its symmetric part is used). Above ``n = 8`` (12-14
-        dimensional states of 6-7 DoF arms) LAPACK's ``eigvalsh`` is used, whose
-        compile time does not grow with ``n``.
+        Symmetric (only its symmetric part is used). Above ``n = 16`` (the states
+        of arms of more than 8 joints) LAPACK's ``eigvalsh`` is used, whose compile
+        time does not grow with ``n``.
 
     Returns
     -------
@@ -220,7 +224,9 @@ def sym_eig_min(A):
     assert lo is not None and hi is not None  # n >= 2: the loop ran
     finfo = jnp.finfo(A.dtype)
     lo = lo - 2.0 * finfo.eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi)) - finfo.tiny
-    for _ in range(_BISECT_STEPS):
+
+    def step(_, bracket):
+        lo, hi = bracket
         mid = 0.5 * (lo + hi)
         # leading minors p_i of T - mid I: an eigenvalue lies below mid iff one of them is <= 0 (their ratios
         # are the LDL^T pivots; Sylvester). Products instead of the pivots' divisions: 1.4x faster in all.
@@ -230,6 +236,13 @@ def sym_eig_min(A):
         for i in range(1, n):
             p1, p2 = (d[i] - mid) * p1 - e2[i - 1] * p2, p1
             neg = neg | (p1 <= 0)
-        lo = jnp.where(neg, lo, mid)
-        hi = jnp.where(neg, mid, hi)
-    return jnp.where(s > 0, 0.5 * (lo + hi) / sc, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
+        return jnp.where(neg, lo, mid), jnp.where(neg, mid, hi)
+
+    bracket = (lo, hi)
+    if n <= _EIG_UNROLL_MAX:
+        for k in range(_BISECT_STEPS):
+            bracket = step(k, bracket)
+    else:
+        bracket = jax.lax.fori_loop(0, _BISECT_STEPS, step, bracket, unroll=6)
+    lam = 0.5 * (jnp.asarray(bracket[0]) + jnp.asarray(bracket[1]))
+    return jnp.where(s > 0, lam / sc, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
