@@ -18,6 +18,12 @@ Operations outside the real domain of a function (``sqrt`` of an interval
 reaching below 0, ``log`` at or below 0, division by an interval containing 0)
 set the batch entries' ``invalid`` flag in the `IntervalBackend`; a box with
 the flag set must be rejected by the caller.
+
+Tried and not kept: the same layer on ``jax.numpy``, with the interpreter traced
+once under ``jax.jit``. Its enclosures of the pendulum's programs were bit-identical to
+these, but a pass over 1,000 boxes was only 1.7x faster (the arithmetic, not Python,
+dominates at that size), and XLA took 9, 22 and 68 s to compile the value, gradient and
+Hessian programs (564, 988 and 2,243 equations).
 """
 
 from __future__ import annotations
