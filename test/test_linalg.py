@@ -62,6 +62,9 @@ def _cases(rng, n):
     # extreme norms: the Sturm sequence's leading minors grow like ||A||^n; unscaled, 1e150 would overflow them
     # and 1e-150 underflow them (the kernel scales T by a power of two first)
     mats += [1e150 * (X[0] + X[0].T), 1e-150 * (X[1] + X[1].T), 1e300 * np.eye(n)]
+    # beyond 1e+-154 the Householder reduction's norms would under- or overflow unless A is scaled first (1e-290,
+    # not smaller: XLA on a CPU flushes subnormal inputs to zero)
+    mats += [1e-200 * (X[2] + X[2].T), 1e200 * (X[3] + X[3].T), 1e-290 * (X[4] + X[4].T)]
     return np.asarray(mats)
 
 

@@ -268,7 +268,7 @@ MAX_DEPTH = 8
 
 
 def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=False, depth=0):
-    """Arb re-proof of every leaf; failed leaves are split, re-screened and re-confirmed (3 levels).
+    """Arb re-proof of every leaf; failed leaves are split, re-screened and re-confirmed (`MAX_DEPTH` rounds).
 
     Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None.
     """

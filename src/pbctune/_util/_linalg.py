@@ -173,7 +173,8 @@ def sym_eig_min(A):
     r"""Smallest eigenvalue of a small symmetric matrix, fast under `jax.vmap`.
 
     Householder reduction to a tridiagonal ``T`` (orthogonally similar, so
-    backward stable), scaled by a power of two to ``||T|| <= 1`` (exact), then
+    backward stable; ``A`` is first scaled by a power of two to entries of at most 1), scaled by a
+    power of two to ``||T|| <= 1`` (both scalings exact), then
     bisection on the Sturm sequence of ``T - sigma I`` (the method of LAPACK's
     ``dstebz``) from the Gershgorin bracket ``[min_i(d_i - |e_{i-1}| - |e_i|),
     min_i d_i]``, 54 steps (unrolled up to ``n = 8``, a loop above). Each step evaluates the leading
@@ -204,14 +205,18 @@ def sym_eig_min(A):
         return A[0, 0]
     if n > _EIG_KERNEL_MAX:
         return jnp.linalg.eigvalsh(A)[0]
-    d, e = _householder_tridiagonal(A)
+    # A scaled by a power of two to entries of at most 1 before the reduction, whose norms would under- or
+    # overflow beyond 1e+-154 (exponents clipped to +-1000: the factors stay normal numbers)
+    _, ea = jnp.frexp(jnp.max(jnp.abs(A)))
+    sa = jnp.ldexp(jnp.ones((), A.dtype), -jnp.clip(ea, -1000, 1000))
+    d, e = _householder_tridiagonal(A * sa)
     s = None  # a Gershgorin bound of ||T||
     for i in range(n):
         r = jnp.abs(d[i]) + (jnp.abs(e[i - 1]) if i > 0 else 0.0) + (jnp.abs(e[i]) if i < n - 1 else 0.0)
         s = r if s is None else jnp.maximum(s, r)
     assert s is not None  # n >= 2: the loop ran
     _, ex = jnp.frexp(s)
-    sc = jnp.ldexp(jnp.ones((), A.dtype), -ex)  # 2^-ex: T sc has ||T sc|| < 1, exactly scaled
+    sc = jnp.ldexp(jnp.ones((), A.dtype), -jnp.clip(ex, -1000, 1000))  # 2^-ex: ||T sc|| < 1, exactly scaled
     d = [x * sc for x in d]
     e = [x * sc for x in e]
     e2 = [x * x for x in e]
@@ -245,4 +250,4 @@ def sym_eig_min(A):
     else:
         bracket = jax.lax.fori_loop(0, _BISECT_STEPS, step, bracket, unroll=6)
     lam = 0.5 * (jnp.asarray(bracket[0]) + jnp.asarray(bracket[1]))
-    return jnp.where(s > 0, lam / sc, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
+    return jnp.where(s > 0, lam / sc / sa, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
