@@ -173,15 +173,14 @@ def sym_eig_min(A):
     r"""Smallest eigenvalue of a small symmetric matrix, fast under `jax.vmap`.
 
     Householder reduction to a tridiagonal ``T`` (orthogonally similar, so
-    backward stable; ``A`` is first scaled by a power of two to entries of at most 1), scaled by a
-    power of two to ``||T|| <= 1`` (both scalings exact), then
+    backward stable; ``A`` is first scaled by a power of two to entries below 1, exactly), then
     bisection on the Sturm sequence of ``T - sigma I`` (the method of LAPACK's
     ``dstebz``) from the Gershgorin bracket ``[min_i(d_i - |e_{i-1}| - |e_i|),
     min_i d_i]``, 54 steps (unrolled up to ``n = 8``, a loop above). Each step evaluates the leading
     minors ``p_i = (d_i - sigma) p_{i-1} - e_{i-1}^2 p_{i-2}`` without a
     division (an eigenvalue lies below ``sigma`` iff one of them is ``<= 0``:
     the LDL^T pivots ``p_i / p_{i-1}`` are their ratios); after the scaling
-    they stay within ``3^n``, far from overflow. Agrees with `jax.numpy.linalg.eigvalsh` to about
+    they stay within ``(3 n)^n``, far from overflow. Agrees with `jax.numpy.linalg.eigvalsh` to about
     ``1e-15 ||A||`` and, batched, is several times faster on a CPU (6x6: 2.6 M matrices/s; 12x12 and 14x14:
     5.6x and 4.6x LAPACK's ``eigvalsh``): the computation is fused elementwise loops over the batch instead
     of one LAPACK call per matrix.
@@ -205,20 +204,13 @@ def sym_eig_min(A):
         return A[0, 0]
     if n > _EIG_KERNEL_MAX:
         return jnp.linalg.eigvalsh(A)[0]
-    # A scaled by a power of two to entries of at most 1 before the reduction, whose norms would under- or
-    # overflow beyond 1e+-154 (exponents clipped to +-1000: the factors stay normal numbers)
-    _, ea = jnp.frexp(jnp.max(jnp.abs(A)))
-    sa = jnp.ldexp(jnp.ones((), A.dtype), -jnp.clip(ea, -1000, 1000))
-    d, e = _householder_tridiagonal(A * sa)
-    s = None  # a Gershgorin bound of ||T||
-    for i in range(n):
-        r = jnp.abs(d[i]) + (jnp.abs(e[i - 1]) if i > 0 else 0.0) + (jnp.abs(e[i]) if i < n - 1 else 0.0)
-        s = r if s is None else jnp.maximum(s, r)
-    assert s is not None  # n >= 2: the loop ran
+    # A scaled by a power of two (exact) to entries below 1 before the reduction, whose norms would under- or
+    # overflow beyond 1e+-154 (exponents clipped to +-1000: the factor stays a normal number); then ||T|| <= n
+    # and the leading minors of the bisection stay below (3 n)^n
+    s = jnp.max(jnp.abs(A))
     _, ex = jnp.frexp(s)
-    sc = jnp.ldexp(jnp.ones((), A.dtype), -jnp.clip(ex, -1000, 1000))  # 2^-ex: ||T sc|| < 1, exactly scaled
-    d = [x * sc for x in d]
-    e = [x * sc for x in e]
+    sc = jnp.ldexp(jnp.ones((), A.dtype), -jnp.clip(ex, -1000, 1000))
+    d, e = _householder_tridiagonal(A * sc)
     e2 = [x * x for x in e]
     ae = [jnp.abs(x) for x in e]
     lo, hi = None, None
@@ -250,4 +242,4 @@ def sym_eig_min(A):
     else:
         bracket = jax.lax.fori_loop(0, _BISECT_STEPS, step, bracket, unroll=6)
     lam = 0.5 * (jnp.asarray(bracket[0]) + jnp.asarray(bracket[1]))
-    return jnp.where(s > 0, lam / sc / sa, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
+    return jnp.where(s > 0, lam / sc, 0.0 * s)  # the zero matrix: 0 (NaN stays NaN)
