@@ -215,10 +215,9 @@ def _leaf(D, t, kind, A2, C, k1_floor):
         return out
 
     s0, bS = val(S, gS), pg(gS, HS)
-    sd0, bSd = (arb(0), [arb(0)] * n) if faces else (val(Sd, gSd), pg(gSd, HSd))  # faces: S alone
-    if any(x is None for x in [s0, sd0, *bS, *bSd]):
+    sd0, bSd = (None, []) if faces else (val(Sd, gSd), pg(gSd, HSd))  # faces: S alone, no Sd
+    if s0 is None or (sd0 is None and not faces) or any(x is None for x in [*bS, *bSd]):
         return None
-    assert s0 is not None and sd0 is not None  # (narrowing for the type checker)
     babs = [arb(abs(x).upper()) for x in bS]
     beta2 = sum((x * x for x in babs), arb(0))
     # A <= every Hess_pp S on B x P0, A positive definite
@@ -257,6 +256,7 @@ def _leaf(D, t, kind, A2, C, k1_floor):
     CV = _mat(HSd, 2 * K + t, n, n, n) + A2 * CS
     if kind == "near":
         return _near_leaf(D, t, CS, CV, A2, k1_floor)
+    assert sd0 is not None  # not a face: evaluated and checked above
     return _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor)
 
 
