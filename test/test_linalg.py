@@ -49,6 +49,30 @@ def test_spd_inverse_value_and_custom_derivatives(n):
     np.testing.assert_allclose(d1, fd, rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.parametrize("n", [1, 3, 6, 7])
+def test_spd_solve_value_and_custom_derivatives(n):
+    """``dx = N^-1 (db - dN x)`` (the custom JVP) equals autodiff of LAPACK's solve, to second order."""
+    rng = np.random.default_rng(10 + n)
+    N0, dN = _spd(rng, n), rng.normal(size=(n, n))
+    dN = dN + dN.T
+    b0, db = rng.normal(size=n), rng.normal(size=n)
+    x = np.asarray(la.spd_solve(jnp.asarray(N0), jnp.asarray(b0)))
+    np.testing.assert_allclose(N0 @ x, b0, rtol=1e-12, atol=1e-12)
+    f = lambda t: la.spd_solve(jnp.asarray(N0) + t * dN, jnp.asarray(b0) + t * db)  # noqa: E731
+    g = lambda t: jnp.linalg.solve(jnp.asarray(N0) + t * dN, jnp.asarray(b0) + t * db)  # noqa: E731
+    d1 = np.asarray(jax.jacfwd(f)(0.0))
+    np.testing.assert_allclose(d1, np.asarray(jax.jacfwd(g)(0.0)), rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(d1, np.linalg.solve(N0, db - dN @ x), rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(jax.jacrev(f)(0.0)), d1, rtol=1e-11, atol=1e-12)
+    d2 = np.asarray(jax.jacfwd(jax.jacfwd(f))(0.0))
+    np.testing.assert_allclose(d2, np.asarray(jax.jacfwd(jax.jacfwd(g))(0.0)), rtol=1e-10, atol=1e-11)
+    # a matrix right-hand side, and the derivative in N alone (b fixed)
+    B0 = rng.normal(size=(n, 2))
+    fm = lambda t: la.spd_solve(jnp.asarray(N0) + t * dN, jnp.asarray(B0))  # noqa: E731
+    gm = lambda t: jnp.linalg.solve(jnp.asarray(N0) + t * dN, jnp.asarray(B0))  # noqa: E731
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(fm)(0.0)), np.asarray(jax.jacfwd(gm)(0.0)), rtol=1e-11, atol=1e-12)
+
+
 def _cases(rng, n):
     Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
     X = rng.normal(size=(400, n, n))

@@ -72,6 +72,31 @@ def test_fast_field_equals_plant_field_and_target_form(case):
         assert np.abs(xdot).max() > 1e-2
 
 
+def test_fast_field_jacobian_and_gravity_cancellation():
+    """The Jacobian the Rosenbrock solvers take of the fast field (custom JVP of ``M^-1 p``, ``grad U``
+    cancelled in (35)) equals autodiff of `ClosedLoop.plant_field`; with a `compensator` (another
+    model's ``U``) nothing cancels, and the field and ``u`` still equal the plant's."""
+    from pbctune import mismatched_loop
+    from pbctune.models import pelican
+
+    nominal = pelican_loop(kd=[0.2, 0.5], gravity_compensation=True)
+    mismatched, _ = mismatched_loop(nominal, pelican(m2=2.4))
+    loops = {"(21)": pelican_loop(), "(35)": nominal, "(35) K_D=0": pelican_loop(gravity_compensation=True)}
+    loops["(35) compensator"] = mismatched
+    for name, cl in loops.items():
+        fn = closed_loop_field(cl)
+        assert isinstance(fn, PIDPlantField)
+        assert fn.cancels_gravity == (name in ("(35)", "(35) K_D=0")), name
+        X = random_states(cl, k=8, seed=3)
+        J_fast = jax.vmap(jax.jacfwd(fn))(X)
+        J_ref = jax.vmap(jax.jacfwd(cl.plant_field))(X)
+        err = np.abs(np.asarray(J_fast - J_ref)).max() / np.abs(np.asarray(J_ref)).max()
+        assert err < 1e-11, (name, err)
+        xdot, u = _batch_fast(fn, X)
+        ref = batch_loop_quantities(cl, X)
+        assert rel_rows(xdot, ref["plant"]).max() <= 1e-12 and rel_rows(u, ref["u"]).max() <= 1e-12, name
+
+
 def test_field_selection():
     cl = pera_loop("S1")
     assert isinstance(closed_loop_field(cl), PIDPlantField)

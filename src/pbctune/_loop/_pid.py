@@ -109,13 +109,15 @@ class PIDPBC(Controller):
         return mm(mm(Ei, self.system.D(q, p) + mm(mm(G, self.KP), G.T)), Ei.T)
 
     # --------------------------------------------------------- control law
-    def law(self, q, y, grad_U=None):
+    def law(self, q, y, grad_U=None, compensate=True):
         """``u_0 = -K_P y - K_I (G^T q + kappa)`` (+ ``G^-1 grad U(q)`` for (35)): (21)/(35) without ``K_D``.
 
         ``grad_U`` may be passed when the caller has it already (it is only used for (35)).
+        ``compensate=False`` leaves out the compensation term of (35) (the fast field adds it
+        back where it does not cancel).
         """
         u0 = -self.KP @ y - self.KI @ (self.system.G.T @ q + self.kappa)
-        if self.gravity_compensation:
+        if self.gravity_compensation and compensate:
             if self.compensator is not None:
                 gU = self.compensator.grad_U(q)
             else:

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._util._checks import is_concrete
-from .._util._linalg import spd_inverse
+from .._util._linalg import spd_inverse, spd_solve
 from .._util._options import FIELD_CHOICES, check_choice
 
 __all__ = ["PIDPlantField", "closed_loop_field"]
@@ -33,6 +33,13 @@ class PIDPlantField(eqx.Module):
     (both factors symmetric positive definite, small unrolled Cholesky kernels).
     ``u_0 = -K_P y - K_I (G^\top q + \kappa)`` (+ ``G^{-1} \nabla U(q)`` for (35)).
 
+    **Gravity compensated by the plant's own model** ((35) without a `compensator`): the
+    term ``G G^{-1} \nabla U`` of the law cancels the plant's ``-\nabla U`` exactly, also
+    through the ``K_D`` loop (with ``u = u' + G^{-1} \nabla U``, ``u'`` solves the loop for
+    ``\dot p_0 + \nabla U`` and ``u_0 - G^{-1} \nabla U``). The field is then evaluated without
+    ``\nabla U``, which saves its kinematics and its derivatives in every Jacobian; the control
+    ``u`` that `parts` returns adds the term back.
+
     Mathematically identical to `ClosedLoop.plant_field` (and, by Proposition 2,
     to `ClosedLoop.field`); the tests check both to 1e-12.
 
@@ -46,6 +53,12 @@ class PIDPlantField(eqx.Module):
     controller: Any
     kd_zero: bool = eqx.field(static=True)
 
+    @property
+    def cancels_gravity(self) -> bool:
+        """(35) with the plant's own ``U``: the field needs no ``grad U`` (static)."""
+        ctrl = self.controller
+        return bool(ctrl.gravity_compensation) and ctrl.compensator is None
+
     def parts(self, x):
         """``(xdot, u)`` at ``x = (q, p)``."""
         ctrl = self.controller
@@ -54,18 +67,22 @@ class PIDPlantField(eqx.Module):
         G = sysm.G
         q, p = x[:n], x[n:]
         M = sysm.M(q)
-        Minv = spd_inverse(M)
-        v = Minv @ p
+        v = spd_solve(M, p)
         b, Mdot_v = sysm.kinetic_terms(q, v)
-        gU = sysm.grad_U(q)
-        pdot0 = b - gU
+        cancel = self.cancels_gravity
+        gU = sysm.grad_U(q)  # for the field only without cancellation; else for the reported u only
+        pdot0 = b if cancel else b - gU
         if sysm.D_fn is not None:
             pdot0 = pdot0 - sysm.D(q, p) @ v
-        u = ctrl.law(q, G.T @ v, gU)
+        u = ctrl.law(q, G.T @ v, gU, compensate=not cancel)
         if not self.kd_zero:
+            Minv = spd_inverse(M)
             ydot0 = G.T @ (Minv @ (pdot0 - Mdot_v))
             u = ctrl.close_derivative_loop(u, ydot0, G.T @ Minv @ G)
-        return jnp.concatenate([v, pdot0 + G @ u]), u
+        xdot = jnp.concatenate([v, pdot0 + G @ u])
+        if cancel:
+            u = u + jnp.linalg.solve(G, gU)
+        return xdot, u
 
     def __call__(self, x):
         return self.parts(x)[0]

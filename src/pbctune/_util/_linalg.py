@@ -130,9 +130,24 @@ def _spd_inverse_jvp(primals, tangents):
     return X, -mm(mm(X, sym(dN)), X)
 
 
+@jax.custom_jvp
 def spd_solve(N, b):
-    """Solve ``N x = b`` for small SPD ``N`` (``b`` a vector or matrix)."""
+    """Solve ``N x = b`` for small SPD ``N`` (``b`` a vector or matrix).
+
+    Its derivative is ``dx = N^-1 (db - dN x)`` (a custom JVP): one product with the
+    inverse per tangent, where differentiating ``N^-1 b`` would form ``N^-1 dN N^-1``,
+    two matrix products per tangent (``n`` times the work). It is what makes the
+    Jacobian of the fast PID-PBC field cheap (``v = M^-1 p``, 2n tangents).
+    """
     return mm(spd_inverse(N), b)
+
+
+@spd_solve.defjvp
+def _spd_solve_jvp(primals, tangents):
+    (N, b), (dN, db) = primals, tangents
+    X = spd_inverse(N)
+    x = mm(X, b)
+    return x, mm(X, db - mm(sym(dN), x))
 
 
 def _householder_tridiagonal(A):
