@@ -30,7 +30,7 @@ from conftest import (
     random_states,
     rel_rows,
 )
-from pbctune import MechanicalSystem, ModelError, PbcError, pid_pbc, simulate
+from pbctune import InputError, MechanicalSystem, ModelError, PbcError, pid_pbc, simulate
 from pbctune._simulate._field import PIDPlantField, closed_loop_field, describe_field
 
 
@@ -233,10 +233,69 @@ def test_bad_inputs_raise_clear_errors():
         simulate(cl, x0, solver="rk4")
     with pytest.raises(ValueError, match="t_eval must hold"):
         simulate(cl, x0, t_eval=[0.0, 1.0, 0.5])
-    with pytest.raises(ValueError, match="t_final must be a positive"):
+    with pytest.raises(InputError, match="t_final .*expected a positive number of seconds"):
         simulate(cl, x0, t_final=-1.0)
-    with pytest.raises(ValueError, match="n_points must be at least 2"):
+    with pytest.raises(InputError, match=r"n_points .*expected a whole number >= 2, got 1"):
         simulate(cl, x0, n_points=1)
+
+
+#: (keyword arguments of simulate, the message they must raise): each refused before anything is compiled
+_BAD_SIMULATE_ARGUMENTS = [
+    ({"t_final": np.linspace(0, 1, 5)}, r"t_final .*expected a number"),  # t_eval passed as t_final
+    ({"t_final": "abc"}, r"t_final .*expected a number, got 'abc'"),
+    ({"t_final": None, "t_eval": [0.0, 1.0], "n_points": 7}, "either t_eval .* or t_final and n_points"),
+    ({"t_final": 3.0, "t_eval": [0.0, 1.0]}, "either t_eval .* or t_final and n_points"),
+    ({"t_eval": [[0.0, 1.0], [2.0, 3.0]]}, r"t_eval must be one-dimensional; got shape \(2, 2\)"),
+    ({"t_eval": [0.0, 1 + 1j]}, "t_eval must hold real numbers"),
+    ({"n_points": 10.7}, r"n_points .*whole number >= 2, got 10.7"),
+    ({"n_points": 10**12}, "more than 10,000,000"),
+    ({"rtol": -1e-6}, r"rtol: expected a positive number"),
+    ({"rtol": 0.0}, r"rtol: expected a positive number"),
+    ({"rtol": float("nan")}, r"rtol: expected a finite number"),
+    ({"rtol": 5.0}, r"rtol: expected a tolerance below 1"),
+    ({"rtol": "x"}, r"rtol: expected a number, got 'x'"),
+    ({"atol": None}, r"atol: expected a number, got None"),
+    ({"dtmax": 0.0}, r"dtmax .*expected a positive number"),
+    ({"dt0": [0.1]}, r"dt0 .*expected a number"),
+    ({"icoeff": -1.0}, r"icoeff: expected a number >= 0"),
+    ({"pcoeff": float("nan")}, r"pcoeff: expected a finite number"),
+    ({"pcoeff": 0.0, "icoeff": 0.0}, "both 0"),
+    ({"max_steps": 0}, r"max_steps .*whole number >= 1, got 0"),
+    ({"max_steps": 2.5}, r"max_steps .*whole number >= 1, got 2.5"),
+    ({"chunk": 0}, r"chunk .*whole number >= 1, got 0"),
+    ({"fast": "no"}, "fast must be True or False; got 'no'"),
+    ({"progress": "yes"}, "progress must be True, False or a callable"),
+]
+
+
+@pytest.mark.parametrize("kwargs, message", _BAD_SIMULATE_ARGUMENTS)
+def test_bad_simulate_arguments_are_refused_by_name(kwargs, message):
+    cl = pera_loop("S1")
+    x0 = np.hstack([PERA_Q_STAR, np.zeros(3)])
+    with pytest.raises(InputError, match=message):
+        simulate(cl, x0, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "x0, message",
+    [
+        ("ab", "x0 must hold real numbers; got 'ab'"),
+        ([[0.1, 0, 0, 0, 0, 0], [0.1]], "x0 has rows of different lengths"),
+        ([0.1 + 1j, 0, 0, 0, 0, 0], "x0 must hold real numbers"),
+        (["0.5", "0", "0", "0", "0", "0"], "x0 must hold real numbers; got '0.5'"),
+        (None, "x0 is None"),
+    ],
+)
+def test_bad_initial_states_are_refused(x0, message):
+    with pytest.raises(InputError, match=message):
+        simulate(pera_loop("S1"), x0)
+
+
+def test_simulate_refuses_what_is_not_a_closed_loop():
+    from pbctune.models import pera
+
+    with pytest.raises(InputError, match="closed_loop must be a ClosedLoop .*got MechanicalSystem"):
+        simulate(pera(), np.zeros(6))
 
 
 @pytest.fixture(scope="module")

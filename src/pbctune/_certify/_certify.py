@@ -10,6 +10,7 @@ import numpy as np
 
 from .._errors import CertificateError, InputError
 from .._loop._spectra import local_rate
+from .._util._checks import check_flag
 from .._util._concurrent import run_concurrently
 from .._util._options import STRUCTURE_CHOICES, check_choice
 from .._util._progress import Progress
@@ -140,7 +141,10 @@ def certify(
 
     cl = closed_loop
     check_choice(structure, STRUCTURE_CHOICES, "structure")
-    check_certify_arguments(n_samples, n_boundary, n_verify, n_traj, seed, optimize, empirical, bisection_tol)
+    n_samples, n_boundary, n_verify, n_traj, seed = check_certify_arguments(
+        n_samples, n_boundary, n_verify, n_traj, seed, optimize, empirical, bisection_tol
+    )
+    check_flag(require_conditions, "require_conditions")
     check_region_limits(cl, region)
     check_sample_plan(cl.n, n_samples, n_boundary, n_verify, optimize)
     check_prove_arguments(prove, prove_budget_s)

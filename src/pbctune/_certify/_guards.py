@@ -12,6 +12,7 @@ from typing import Mapping
 import numpy as np
 
 from .._errors import InputError, NonFiniteError
+from .._util._checks import check_flag
 from .._util._parse import parse_count, parse_seed
 
 __all__ = ["check_certify_arguments", "check_finite_terms", "check_region_limits", "finite_rows"]
@@ -36,15 +37,26 @@ _MEANING = {
 
 
 def check_certify_arguments(n_samples, n_boundary, n_verify, n_traj, seed, optimize, empirical, bisection_tol):
-    """Sample counts, seed and tolerance of `certify`: whole numbers >= 1 (>= 0 where not used), finite tolerance."""
-    parse_count(n_samples, "n_samples", minimum=1)
-    parse_count(n_boundary, "n_boundary", minimum=1)
-    parse_count(n_verify, "n_verify", minimum=1 if optimize else 0)
-    parse_count(n_traj, "n_traj", minimum=1 if empirical else 0)
-    parse_seed(seed, "seed")
+    """Sample counts, seed and tolerance of `certify`: whole numbers >= 1 (>= 0 where not used), finite tolerance.
+
+    Returns
+    -------
+    tuple of int
+        ``(n_samples, n_boundary, n_verify, n_traj, seed)`` as Python ints (``64.0`` or ``"64"``
+        given by a caller would otherwise reach numpy's slicing and random generators).
+    """
+    optimize, empirical = check_flag(optimize, "optimize"), check_flag(empirical, "empirical")
+    counts = (
+        parse_count(n_samples, "n_samples", minimum=1),
+        parse_count(n_boundary, "n_boundary", minimum=1),
+        parse_count(n_verify, "n_verify", minimum=1 if optimize else 0),
+        parse_count(n_traj, "n_traj", minimum=1 if empirical else 0),
+        parse_seed(seed, "seed"),
+    )
     tol = bisection_tol
     if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not (0 < float(tol) < 1):
         raise InputError(f"bisection_tol must be a number in (0, 1), e.g. 1e-3; got {bisection_tol!r}.")
+    return counts
 
 
 def finite_rows(d: Mapping[str, object], count: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:

@@ -14,8 +14,10 @@ import numpy as np
 
 from .._errors import InputError
 from .._util._batch import chunks, pad_rows
+from .._util._checks import real_array
 from .._util._linalg import mm, sym, sym_eig_min
 from .._util._options import COORDINATE_CHOICES, check_choice
+from .._util._parse import parse_count, parse_number
 from .._util._program_cache import cached_jit
 from ._lyapunov import Lyapunov
 
@@ -256,10 +258,18 @@ def pointwise_rates(closed_loop, X, eps, *, phi="AT", coordinates="original", ch
     from ._canonical import canonical_form
     from ._lyapunov import LyapunovFamily
 
-    cf = canonical_form(closed_loop)
-    fam = LyapunovFamily(cf, "phi", phi)
-    X = np.asarray(X, dtype=np.float64)
     check_choice(coordinates, COORDINATE_CHOICES, "coordinates")
+    cf = canonical_form(closed_loop)
+    n2 = 2 * cf.n
+    remedy = f"give states as an array (k, 2n) = (k, {n2})"
+    X = real_array(X, "X", remedy)
+    if X.ndim != 2 or X.shape[1] != n2:
+        raise InputError(f"X must have shape (k, 2n) = (k, {n2}); got {X.shape}. Pass one state per row.")
+    if not np.all(np.isfinite(X)):
+        raise InputError("X contains NaN or inf; give finite states.")
+    eps = parse_number(eps, "eps (the cross term's weight in (2))")
+    chunk = parse_count(chunk, "chunk (states per compiled batch)", minimum=1)
+    fam = LyapunovFamily(cf, "phi", phi)
     fn = _rates_at_original if coordinates == "original" else rates_at
     return pointwise(fn, fam, X, jnp.float64(eps), chunk=chunk, progress=progress)
 

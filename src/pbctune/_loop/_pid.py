@@ -9,12 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import GainError
-from .._util._checks import as_gain, is_concrete
+from .._errors import GainError, InputError
+from .._util._checks import as_gain, check_flag, is_concrete, real_array
 from .._util._linalg import mm, spd_inverse, spd_solve
 from .._util._program_cache import host_evaluated
 from ._closed_loop import ClosedLoop
 from ._controller import Controller
+from ._system import MechanicalSystem
 
 __all__ = ["PIDPBC", "pid_pbc"]
 
@@ -205,9 +206,17 @@ def pid_pbc(system, kp, ki, kd=None, q_star=None, *, gravity_compensation=False)
     Checks run only on concrete inputs, so the function can be used inside
     `jax.vmap`/`jax.grad` over the gains (checks are then skipped).
     """
+    if not isinstance(system, MechanicalSystem):
+        raise InputError(
+            f"system must be a MechanicalSystem (pbctune.models, from_urdf, or MechanicalSystem(...)); "
+            f"got {type(system).__name__}."
+        )
+    check_flag(gravity_compensation, "gravity_compensation")
     m, n = system.m, system.n
     if q_star is None:
         q_star = np.zeros(n)
+    elif is_concrete(q_star):
+        q_star = real_array(q_star, "q_star", f"give the {n} joint coordinates of the equilibrium")
     KP = as_gain(kp, m, "K_P", definite="psd")
     KI = as_gain(ki, m, "K_I", definite="pd")
     KD = as_gain(np.zeros(m) if kd is None else kd, m, "K_D", definite="psd")

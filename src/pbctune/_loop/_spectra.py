@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._errors import PbcError
+from .._errors import InputError, ModelError, PbcError
 from .._util._program_cache import cached_jit
 
 __all__ = ["modal_participation", "joint_true_rates", "linearization", "local_rate"]
@@ -184,7 +184,17 @@ def linearization(closed_loop):
     ndarray, shape (2n, 2n)
         ``d F_d grad H_d / d(q, p)`` at ``(q*, 0)``; one compiled program serves all gains of a model.
     """
-    return np.asarray(_jacobian(closed_loop))
+    if not callable(getattr(closed_loop, "jacobian", None)) or not hasattr(closed_loop, "controller"):  # a ClosedLoop
+        raise InputError(
+            f"closed_loop must be a ClosedLoop (from pbctune.pid_pbc or pbctune.ida_pbc); got {type(closed_loop).__name__}."
+        )
+    J = np.asarray(_jacobian(closed_loop))
+    if not np.all(np.isfinite(J)):
+        raise ModelError(
+            "the closed loop's Jacobian at the equilibrium (q*, 0) is not finite: M(q*), U, its derivatives or the "
+            "damping D of the model are NaN or inf there. Check the model's parameters and functions at q*."
+        )
+    return J
 
 
 @cached_jit

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._errors import InputError
+from .._util._checks import real_array
+from .._util._parse import parse_count, parse_positive
+
 __all__ = ["joint_empirical_rates", "empirical_rate"]
 
 
@@ -11,6 +15,13 @@ def _tail_envelope(e):
     """``max_{s >= t} |e(s)|`` along the last axis."""
     e = np.abs(np.asarray(e, dtype=float))
     return np.flip(np.maximum.accumulate(np.flip(e, axis=-1), axis=-1), axis=-1)
+
+
+def _window(lo, hi) -> None:
+    """``0 < lo < hi <= 1``: the relative window of the fit."""
+    a, b = parse_positive(lo, "lo"), parse_positive(hi, "hi")
+    if not (a < b <= 1.0):
+        raise InputError(f"the fit's window needs 0 < lo < hi <= 1 (relative to ||x(0)||); got lo={lo!r}, hi={hi!r}.")
 
 
 def joint_empirical_rates(sim, *, lo=1e-8, hi=1e-3, trajectory=0):
@@ -30,7 +41,12 @@ def joint_empirical_rates(sim, *, lo=1e-8, hi=1e-3, trajectory=0):
         In 1/s; NaN where the window holds fewer than 5 samples (horizon too short).
     """
 
-    e = sim.joint_errors()[trajectory]  # (T, n)
+    _window(lo, hi)
+    k = len(sim.x)
+    i = parse_count(trajectory, "trajectory", minimum=0)
+    if i >= k:
+        raise InputError(f"trajectory must be in 0..{k - 1} (this result holds {k}); got {trajectory!r}.")
+    e = sim.joint_errors()[i]  # (T, n)
     env = _tail_envelope(e.T)
     return np.array([empirical_rate(sim.t, env[i], lo=lo, hi=hi) for i in range(env.shape[0])])
 
@@ -54,8 +70,15 @@ def empirical_rate(t, norms, *, lo=1e-9, hi=1e-3):
     float
         The fitted rate in 1/s.
     """
-    t = np.asarray(t, dtype=float)
-    r = np.asarray(norms, dtype=float)
+    _window(lo, hi)
+    t = real_array(t, "t", "give the saved times of one trajectory, a 1-D array")
+    r = real_array(norms, "norms", "give ||x(t) - x*|| of one trajectory, a 1-D array")
+    if t.ndim != 1 or r.ndim != 1 or len(t) != len(r):
+        raise InputError(
+            f"t and norms must be 1-D arrays of the same length (one trajectory); got shapes {t.shape} and {r.shape}."
+        )
+    if len(r) == 0:
+        raise InputError("t and norms are empty; give the samples of one trajectory.")
     r0 = r[0] if r[0] > 0 else r.max()
     rel = r / r0
     # the window starts once the norm first drops below hi (skip early transients)

@@ -15,6 +15,7 @@ from .._errors import InputError, ModelError, PbcError
 from .._util._batch import chunks, pow2_bucket
 from .._util._options import check_choice
 from .._util._program_cache import cached_jit
+from ._arguments import check_arguments
 from ._field import closed_loop_field, describe_field
 from ._rosenbrock import RODAS4, RODAS5, rosenbrock_solve
 
@@ -82,6 +83,11 @@ class SimulationResult:
 
         Returns an array (k, n); NaN if not settled within the horizon, 0 if never outside.
         """
+        from .._util._parse import parse_positive
+
+        tol = parse_positive(tol, "tol (the settling band, relative to the initial error)")
+        if not tol < 1:
+            raise InputError(f"tol must be below 1 (a band relative to the initial error, e.g. 0.02); got {tol!r}.")
         e = np.abs(self.joint_errors())  # (k, T, n)
         thr = tol * np.maximum(e[:, :1, :], 1e-300)
         above = e > thr
@@ -226,9 +232,9 @@ def _eval_field(fn, x):
 def simulate(
     closed_loop,
     x0,
-    t_final=5.0,
+    t_final=None,
     *,
-    n_points=501,
+    n_points=None,
     t_eval=None,
     field="plant",
     solver="rodas5",
@@ -251,10 +257,11 @@ def simulate(
     x0 : array_like (2n,) or (k, 2n)
         Initial states ``(q, p)`` in the plant's coordinates, at time ``t_eval[0]``
         (0 by default).
-    t_final : float
-        Horizon in seconds (ignored if ``t_eval`` is given).
-    n_points : int
-        Number of saved, evenly spaced times in ``[0, t_final]`` (ignored if ``t_eval`` is given).
+    t_final : float, optional
+        Horizon in seconds (default 5); not together with ``t_eval``.
+    n_points : int, optional
+        Number of saved, evenly spaced times in ``[0, t_final]`` (default 501); not together
+        with ``t_eval``.
     t_eval : array_like, optional
         Saved times, non-decreasing; integration runs from ``t_eval[0]`` to ``t_eval[-1]``.
     field : {"plant", "target"}
@@ -299,35 +306,35 @@ def simulate(
 
     Raises
     ------
+    InputError
+        Any argument of the wrong type or value, named (checked before anything is
+        compiled): states of the wrong shape or not finite, a bad time grid, ``t_eval``
+        together with ``t_final`` or ``n_points``, tolerances outside ``(0, 1)``, a step
+        budget below 1, a flag that is not a boolean.
+    OptionError
+        Unknown ``field`` or ``solver``.
     PbcError
-        Bad shapes or non-finite initial states; a trajectory that failed
-        (step budget exhausted, or NaN/inf from the model: a `ModelError`).
-    ValueError
-        Unknown ``field`` or ``solver``, bad time grid.
+        A trajectory that failed (step budget exhausted, or NaN/inf from the model: a
+        `ModelError`).
     """
-    x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
-    n2 = 2 * closed_loop.n
-    if x0.ndim != 2 or x0.shape[1] != n2:
-        raise PbcError(
-            f"initial states must have 2n = {n2} entries (q, p); got shape {x0.shape}. "
-            "Pass one state of length 2n or an array (k, 2n)."
-        )
-    if len(x0) == 0:
-        raise PbcError("no initial states given; pass at least one state (q, p).")
-    if not np.all(np.isfinite(x0)):
-        raise InputError("x0: initial states contain NaN or inf; give finite (q, p).")
-    if t_eval is None:
-        if not np.isfinite(t_final) or float(t_final) <= 0:
-            raise InputError(f"t_final must be a positive number of seconds; got {t_final}.")
-        if int(n_points) < 2:
-            raise InputError(f"n_points must be at least 2; got {n_points}.")
-        ts = np.linspace(0.0, float(t_final), int(n_points))
-    else:
-        ts = np.asarray(t_eval, dtype=np.float64).reshape(-1)
-        if len(ts) < 2 or not np.all(np.isfinite(ts)) or np.any(np.diff(ts) < 0) or ts[-1] <= ts[0]:
-            raise InputError("t_eval must hold at least two finite, non-decreasing times with t_eval[-1] > t_eval[0].")
-    if dt0 is not None and not (np.isfinite(dt0) and float(dt0) > 0):
-        raise InputError(f"dt0: the initial step must be a positive number of seconds; got {dt0}.")
+    args = check_arguments(
+        closed_loop,
+        x0,
+        t_final,
+        n_points,
+        t_eval,
+        rtol,
+        atol,
+        pcoeff,
+        icoeff,
+        dtmax,
+        max_steps,
+        dt0,
+        fast,
+        chunk,
+        progress,
+    )
+    x0, ts, rtol, atol, pcoeff, icoeff, dtmax, max_steps, dt0, chunk, progress = args
     fn = closed_loop_field(closed_loop, field, fast=fast)
     sol_obj = _solver(solver)
     f0 = np.asarray(_eval_field(fn, jnp.asarray(x0)))

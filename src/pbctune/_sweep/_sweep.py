@@ -7,8 +7,10 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Sequence, Un
 
 import numpy as np
 
+from .._certify._falsify import check_sample_plan
 from .._errors import InputError
-from .._util._checks import as_gain
+from .._util._checks import as_gain, check_flag, real_array
+from .._util._parse import parse_seed
 from ._dataset import FORMATS, assemble, write_csv, write_dataset
 from ._evaluate import Job, padded_rows, prove_available
 from ._execute import run_batches
@@ -168,9 +170,21 @@ def sweep(
     )
     q_radius, v_radius = _positive(q_radius, "q_radius"), _positive(v_radius, "v_radius")
     prove_budget_s = _positive(prove_budget_s, "prove_budget_s")
+    seed = parse_seed(seed, "seed")
+    given = dict(gravity_compensation=gravity_compensation, certified=certified, prove=prove, optimize=optimize)
+    flags = {k: check_flag(v, k) for k, v in given.items()}
+    if flags["prove"] and not flags["certified"]:
+        raise InputError(
+            "prove=True needs certified=True (a proof is of a certificate's rate); drop prove or certify (CLI: "
+            "--prove without --no-certify)."
+        )
+    if isinstance(vary, (str, bytes)):
+        raise InputError(f"vary must be a list of NAME=VALUES strings, e.g. ['kp=0.5,1,2']; got the string {vary!r}.")
     rec = recipe(model, params)
     system = build_system(rec)
     n, m = system.n, system.m
+    if flags["certified"]:  # the certificate's sample plan, once (else every configuration would fail alike)
+        check_sample_plan(n, n_samples, n_boundary, n_verify, flags["optimize"])
     layout, gain_names = _pid_layout(m)
     gains = {
         "kp": as_gain(kp, m, "kp", definite="psd"),
@@ -182,20 +196,20 @@ def sweep(
     pose_arr = None if poses is None else read_poses(poses, n)
     plan = make_plan(varies, pose_arr, n, sample=sample, seed=seed, batch_size=batch_size)
     opts = dict(
-        gravity_compensation=bool(gravity_compensation),
-        certified=bool(certified),
-        prove=bool(prove),
+        gravity_compensation=flags["gravity_compensation"],
+        certified=flags["certified"],
+        prove=flags["prove"],
         certify={
             "n_samples": n_samples,
             "n_boundary": n_boundary,
             "n_verify": n_verify,
-            "optimize": bool(optimize),
-            "seed": int(seed),
+            "optimize": flags["optimize"],
+            "seed": seed,
             "prove_budget_s": prove_budget_s,
         },
         region={"q_radius": q_radius, "v_radius": v_radius},
         batch_size=batch_size,
-        seed=int(seed),
+        seed=seed,
     )
     job, inputs = _job(rec, gains, layout, q0, plan, opts)
     digest = plan.digest(inputs)
@@ -246,7 +260,7 @@ def _job(rec, gains, layout, q0, plan, opts) -> tuple:
 
 
 def _vector(v, n, name) -> np.ndarray:
-    arr = np.asarray(v, dtype=np.float64).ravel()
+    arr = real_array(v, name, f"give {n} finite numbers (one per joint)").ravel()
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise InputError(f"{name} must be {n} finite numbers (one per joint); got {v!r}.")
     return arr

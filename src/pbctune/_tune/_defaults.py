@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._util._parse import parse_vector
+from .._errors import InputError
+from .._util._checks import check_flag, real_array
+from .._util._parse import parse_positive, parse_vector
 
 __all__ = ["RULE_OMEGA", "default_pose", "default_gains"]
 
@@ -77,7 +79,12 @@ def default_gains(system, q_star, gravity_compensation: bool, omega: float = RUL
     """
     import jax.numpy as jnp
 
-    q = jnp.asarray(q_star, dtype=jnp.float64)
+    omega = parse_positive(omega, "omega (the closed loop's natural frequency)", unit="rad/s")
+    check_flag(gravity_compensation, "gravity_compensation")
+    qv = real_array(q_star, "q_star", f"give the {system.n} joint coordinates of the equilibrium")
+    if qv.shape != (system.n,) or not np.all(np.isfinite(qv)):
+        raise InputError(f"q_star must be {system.n} finite numbers (one per joint); got {q_star!r}.")
+    q = jnp.asarray(qv)
     G = np.asarray(system.G)
     m = G.shape[1]
     Mg = np.diag(G.T @ np.asarray(system.M(q)) @ G)

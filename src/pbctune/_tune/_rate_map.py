@@ -12,8 +12,10 @@ import numpy as np
 
 from .._errors import CertificateError, GainError, MatchingError
 from .._loop._spectra import _joint_rates, _modes
+from .._util._checks import real_array
 from .._util._io import atomic_write_text
 from .._util._json import jsonable
+from .._util._parse import parse_count
 from .._util._progress import Progress, ProgressArg
 from ._certified import _CERT_KEYS, _REDUCED_CERTIFY, _cert_row, _certify_point
 from ._gain_space import GainSpace, gain_space
@@ -419,9 +421,14 @@ def rate_map(
         raise GainError(f"rate_map varies one or two gains; got {len(gains)}: {gains}.")
     if len(gains) == 1 and not (isinstance(values, (tuple, list)) and len(values) == 1 and np.ndim(values[0]) == 1):
         values = (values,)
-    values = tuple(np.asarray(v, dtype=np.float64).ravel() for v in values)
+    certify_points = parse_count(certify_points, "certify_points", minimum=0)
     if len(values) != len(gains):
         raise GainError(f"give one array of values per gain ({len(gains)} gains, {len(values)} arrays).")
+    remedy = "give a 1-D list of finite numbers per gain"
+    values = tuple(real_array(v, f"the values of {g}", remedy) for g, v in zip(gains, values))
+    bad = [np.shape(v) for v in values if np.ndim(v) != 1]
+    if bad:
+        raise GainError(f"the values of each gain must be a 1-D list of numbers; got shape {bad[0]}.")
     idx = [space.index(g) for g in gains]
     if len(set(idx)) != len(idx):
         raise GainError(f"the two gains of a heat map must differ; got {gains}.")

@@ -8,9 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._certify._certify import check_prove_arguments, prove_certificate, wants_proof
-from .._errors import CertificateError, PbcError
+from .._errors import CertificateError, InputError, PbcError
+from .._util._checks import check_flag, real_array
 from .._util._json import jsonable
 from .._util._options import check_choice
+from .._util._parse import parse_count, parse_number
 from .._util._progress import Progress, ProgressArg
 from ._gain_space import DEFAULT_BOUNDS, gain_space
 from ._program import (
@@ -194,6 +196,7 @@ def synthesize(
     check_prove_arguments(prove, prove_budget_s)
     space = gain_space(model)
     req = _request(space, rate, certified, structure, free, cost, bounds, x0, torque_limit, separation, simulate)
+    max_iter = parse_count(max_iter, "max_iter (design iterations)", minimum=1)
     prob = _Problem(space, req, structure, cost, certify_kw, seed, progress)
     timings = {}
     result_th, cert, r_true, feasible, message, iters, sim, check = _iterate(prob, req, certified, max_iter, timings)
@@ -259,7 +262,11 @@ class _Request:
 
 def _request(space, rate, certified, structure, free, cost, bounds, x0, torque_limit, separation, simulate):
     """Check every argument of `synthesize` and return a `_Request` (`PbcError` naming the input otherwise)."""
+    check_flag(certified, "certified")
+    check_flag(simulate, "simulate")
     try:
+        if isinstance(rate, (bool, np.bool_, str)):
+            raise TypeError
         alpha = float(rate)
     except (TypeError, ValueError) as exc:
         raise PbcError(f"the target rate must be a number in 1/s; got {rate!r}.") from exc
@@ -286,10 +293,14 @@ def _request(space, rate, certified, structure, free, cost, bounds, x0, torque_l
                 f"free must name parameters {list(space.names)} or kinds {sorted(set(space.kinds))}; got {free!r}."
             )
     bnds = {k: tuple(v) for k, v in DEFAULT_BOUNDS.items()}
+    if bounds is not None and not isinstance(bounds, dict):
+        raise InputError(f"bounds must be a dict {{name: (lo, hi)}}; got {bounds!r}.")
     for k, v in (bounds or {}).items():
         if k not in bnds and k not in space.names:
             raise PbcError(f"unknown bound {k!r}; give bounds for {sorted(bnds)}.")
-        lo_, hi_ = (float(v[0]), float(v[1]))
+        if isinstance(v, (str, bytes)) or np.ndim(v) != 1 or len(v) != 2:
+            raise InputError(f"bounds[{k!r}] must be a pair (lo, hi) of numbers; got {v!r}.")
+        lo_, hi_ = parse_number(v[0], f"bounds[{k!r}] lo"), parse_number(v[1], f"bounds[{k!r}] hi")
         if not lo_ < hi_:
             raise PbcError(f"bounds[{k!r}] = {v!r}: need lo < hi.")
         bnds[k] = (lo_, hi_)
@@ -300,15 +311,20 @@ def _request(space, rate, certified, structure, free, cost, bounds, x0, torque_l
         raise PbcError("bounds['ki']: the lower bound must be > 0 (K_I positive definite).")
     X0 = None
     if cost == "torque" or torque_limit is not None or simulate:
-        X0 = _box_corner_states(space) if x0 is None else np.atleast_2d(np.asarray(x0, dtype=float))
-        if X0.shape[1] != 2 * space.system.n:
+        remedy = f"give initial states (q, p) of 2n = {2 * space.system.n} numbers each"
+        X0 = _box_corner_states(space) if x0 is None else np.atleast_2d(real_array(x0, "x0", remedy))
+        if X0.ndim != 2 or X0.shape[1] != 2 * space.system.n or not np.all(np.isfinite(X0)):
             raise PbcError(f"x0 must have 2n = {2 * space.system.n} columns (q, p); got shape {X0.shape}.")
     if torque_limit is not None:
-        tl = np.broadcast_to(np.asarray(torque_limit, dtype=float), (space.system.m,))
-        if not np.all(tl > 0):
+        m = space.system.m
+        tl = real_array(torque_limit, "torque_limit", f"give one number or {m} (one per input), in N m")
+        if tl.ndim > 1 or tl.size not in (1, m):
+            raise InputError(f"torque_limit needs one number or {m} (one per input); got {torque_limit!r}.")
+        tl = np.broadcast_to(tl.reshape(-1), (m,))
+        if not np.all(np.isfinite(tl) & (tl > 0)):
             raise PbcError(f"torque_limit must be positive; got {torque_limit!r}.")
         torque_limit = tl
-    eta = (0.2 if certified else 1e-3) if separation is None else float(separation)
+    eta = (0.2 if certified else 1e-3) if separation is None else parse_number(separation, "separation")
     if eta < 0:
         raise PbcError(f"separation must be >= 0; got {separation!r}.")
     return _Request(alpha, free, bnds, X0, torque_limit, eta)

@@ -9,7 +9,9 @@ import numpy as np
 
 from .._errors import CertificateError, GainError, MatchingError
 from .._loop._spectra import _slow_mode_derivative
+from .._util._checks import check_flag
 from .._util._json import jsonable
+from .._util._parse import parse_positive
 from .._util._progress import Progress, ProgressArg
 from ._certified import _certify_point
 from ._gain_space import GainSpace, gain_space
@@ -196,6 +198,9 @@ def sensitivities(
     """
     progress = Progress(progress, "tune")  # one clock for every message of this call
     t0 = time.perf_counter()
+    check_flag(full, "full")
+    rel_step = parse_positive(rel_step, "rel_step (the finite-difference step, relative)")
+    cert_rel_step = parse_positive(cert_rel_step, "cert_rel_step (the certificate's finite-difference step, relative)")
     space = gain_space(model)
     if gains is None:
         gains = space.names if full else space.diagonal

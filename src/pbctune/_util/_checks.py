@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.core
 import numpy as np
 
-from .._errors import GainError
+from .._errors import GainError, InputError
 
 
 def is_concrete(*xs) -> bool:
@@ -81,3 +83,35 @@ def _numeric_gain(K, m: int, name: str) -> np.ndarray:
         return np.asarray(K, dtype=np.float64)
     except (TypeError, ValueError):
         raise GainError(f"{name} must hold numbers; got {K!r}. Give {expected}.") from None
+
+
+def check_flag(value, name: str) -> bool:
+    """``value`` if it is a boolean (Python's or numpy's); an `InputError` otherwise.
+
+    A string such as ``"no"`` is truthy, so taking ``bool(value)`` would switch the option on.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise InputError(f"{name} must be True or False; got {value!r}.")
+
+
+def real_array(value: Any, what: str, remedy: str) -> np.ndarray:
+    """``value`` as a float array; an `InputError` naming ``what`` for strings, booleans, None, complex or ragged rows.
+
+    ``remedy`` (lower case, no final stop) ends the message.
+    """
+    try:
+        obj = np.asarray(value, dtype=object)
+    except ValueError:
+        raise InputError(f"{what} has rows of different lengths; {remedy}.") from None
+    if obj.ndim == 0 and value is None:
+        raise InputError(f"{what} is None; {remedy}.")
+    for v in obj.ravel():
+        if isinstance(v, (list, tuple, np.ndarray)):  # numpy keeps ragged rows as objects
+            raise InputError(f"{what} has rows of different lengths; {remedy}.")
+        if isinstance(v, (str, bytes, bool, np.bool_, complex, np.complexfloating)) or v is None:
+            raise InputError(f"{what} must hold real numbers; got {v!r}. {remedy[0].upper() + remedy[1:]}.")
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must hold real numbers; {remedy}.") from None

@@ -10,6 +10,7 @@ import numpy as np
 
 from .._errors import InputError
 from .._loop._system import MechanicalSystem
+from ._parameters import model_parameters
 
 __all__ = ["pera", "pendulum", "pelican", "PERA_DEFAULTS", "PELICAN_DEFAULTS", "PENDULUM_DEFAULTS"]
 
@@ -65,8 +66,40 @@ def _memoized(builder):
 def _freeze(v):
     if v is None or isinstance(v, (int, float, str)):
         return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-    arr = np.asarray(v, dtype=float)
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):  # not numbers: no cache key needed, the constructor refuses it by name
+        return ("unhashable", id(v))
     return ("array", arr.shape, tuple(arr.ravel().tolist()))
+
+
+_PERA_RULES = {
+    "I1": (">0", "kg m^2"),
+    "I2": (">0", "kg m^2"),
+    "I3": (">0", "kg m^2"),
+    "m2": (">0", "kg"),
+    "dc2": (">=0", "m"),
+    "g": ("finite", "m/s^2"),
+}
+_PENDULUM_RULES = {"m": (">0", "kg"), "l": (">0", "m"), "g": ("finite", "m/s^2"), "b": (">=0", "N m s/rad")}
+_PELICAN_RULES = {
+    **{k: (">0", "m") for k in ("l1", "l2")},
+    **{k: (">=0", "m") for k in ("lc1", "lc2")},
+    **{k: (">0", "kg") for k in ("m1", "m2")},
+    **{k: (">=0", "kg m^2") for k in ("I1", "I2")},
+    "g": ("finite", "m/s^2"),
+}
+
+
+def _three(damping) -> list[float]:
+    """PERA's damping: 3 checked numbers >= 0 (one per joint)."""
+    if isinstance(damping, (str, bytes)) or np.ndim(damping) != 1 or len(damping) != 3:
+        raise InputError(
+            f"pera: damping must be 3 numbers >= 0 (viscous friction per joint, N m s/rad); got {damping!r}."
+        )
+    names = [f"damping[{i}]" for i in range(3)]
+    checked = model_parameters("pera", {}, dict(zip(names, damping)), {k: (">=0", "N m s/rad") for k in names})
+    return [checked[k] for k in names]
 
 
 @_memoized
@@ -99,16 +132,16 @@ def pera(I1=None, I2=None, I3=None, m2=None, dc2=None, g=None, *, damping=None) 
     -------
     MechanicalSystem
     """
-    P: dict[str, Any] = dict(PERA_DEFAULTS)
-    for k, v in dict(I1=I1, I2=I2, I3=I3, m2=m2, dc2=dc2, g=g).items():
-        if v is not None:
-            P[k] = float(v)
+    P: dict[str, Any] = model_parameters(
+        "pera", PERA_DEFAULTS, dict(I1=I1, I2=I2, I3=I3, m2=m2, dc2=dc2, g=g), _PERA_RULES
+    )
     theta = {k: P[k] for k in _PERA_THETA}
     D = None
     if damping is not None:
-        Dm = jnp.diag(jnp.asarray(damping, dtype=jnp.float64))
+        d = _three(damping)
+        Dm = jnp.diag(jnp.asarray(d, dtype=jnp.float64))
         D = lambda q, p, theta: Dm  # noqa: E731
-        P["damping"] = [float(v) for v in damping]
+        P["damping"] = d
     return MechanicalSystem(
         _pera_M,
         _pera_U,
@@ -155,10 +188,7 @@ def pendulum(m=None, l=None, g=None, b=None) -> MechanicalSystem:
     -------
     MechanicalSystem
     """
-    P = dict(PENDULUM_DEFAULTS)
-    for k, v in dict(m=m, l=l, g=g, b=b).items():
-        if v is not None:
-            P[k] = float(v)
+    P = model_parameters("pendulum", PENDULUM_DEFAULTS, dict(m=m, l=l, g=g, b=b), _PENDULUM_RULES)
     D = (lambda q, p, theta, _b=P["b"]: jnp.array([[_b]])) if P["b"] else None
     return MechanicalSystem(
         _pendulum_M, _pendulum_U, 1, D=D, name="pendulum", params=P, theta={k: P[k] for k in ("m", "l", "g")}
@@ -205,7 +235,7 @@ def pelican(**overrides) -> MechanicalSystem:
     unknown = set(overrides) - set(P)
     if unknown:
         raise InputError(f"unknown Pelican parameters {sorted(unknown)}; known: {sorted(P)}. Pass only those names.")
-    P.update({k: float(v) for k, v in overrides.items()})
+    P = model_parameters("pelican", P, overrides, _PELICAN_RULES)
     return MechanicalSystem(_pelican_M, _pelican_U, 2, name="pelican", params=P, theta=P)
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from .._errors import MatchingError, ModelError
 from .._loop._ida import ida_pbc
 from .._loop._system import MechanicalSystem
+from ._parameters import model_parameters
 
 __all__ = [
     "inertia_wheel_pendulum",
@@ -181,10 +182,8 @@ def inertia_wheel_pendulum(I1=None, I2=None, m3=None, damping=None) -> Mechanica
     ModelError
         Non-positive inertias, or an invalid damping.
     """
-    P = dict(IWP_DEFAULTS)
-    for k, v in dict(I1=I1, I2=I2, m3=m3).items():
-        if v is not None:
-            P[k] = float(v)
+    rules = {"I1": (">0", "kg m^2"), "I2": (">0", "kg m^2"), "m3": ("finite", "N m")}
+    P = model_parameters("inertia_wheel_pendulum", IWP_DEFAULTS, dict(I1=I1, I2=I2, m3=m3), rules)
     I1_, I2_, m3_ = P["I1"], P["I2"], P["m3"]
     if not (I1_ > 0 and I2_ > 0 and np.isfinite(I1_ + I2_)):
         raise ModelError(f"the inertias must be positive and finite; got I1 = {I1_}, I2 = {I2_}.")
@@ -385,10 +384,8 @@ def ball_and_beam(L=None, g=None, damping=None) -> MechanicalSystem:
     -------
     MechanicalSystem
     """
-    P = dict(BALL_AND_BEAM_DEFAULTS)
-    for k, v in dict(L=L, g=g).items():
-        if v is not None:
-            P[k] = float(v)
+    rules = {"L": (">0", "m"), "g": ("finite", "m/s^2")}
+    P = model_parameters("ball_and_beam", BALL_AND_BEAM_DEFAULTS, dict(L=L, g=g), rules)
     L_, g_ = P["L"], P["g"]
     if not (L_ > 0 and np.isfinite(L_)):
         raise ModelError(f"L must be positive and finite; got {L_}.")
