@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 import pbctune as pb
-from pbctune._certify._proof import prove_rate
+from pbctune._certify._proof_rate import prove_rate
 
 PERA_Q_STAR = [-1.8, 1.57, 0.78]
 PERA_GAINS = {
@@ -79,7 +79,10 @@ def run(name, build, budget, which="sharp", method="split"):
         cert, rc.name, level=rc.level * (1 - 1e-6), budget_s=budget, method=method
     )  # as certify(..., prove=True)
     t_prove = time.perf_counter() - t0
-    lowered = " (level lowered: claimed set leaves the region)" if pf.info.get("level_lowered") else ""
+    lowered = ""
+    if pf.info.get("level_lowered"):
+        why = "the claimed set leaves the region" if "face_witness" in pf.info else "faces inconclusive at the claim"
+        lowered = f" (level lowered {1 - pf.level / pf.info['claimed_level']:.1e} relative: {why})"
     tr = cert.true_local_rate
     ratio = pf.proven_rate / rc.rate if np.isfinite(pf.proven_rate) else float("nan")
     print(

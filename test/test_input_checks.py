@@ -209,3 +209,19 @@ def test_tuning_helpers_refuse_bad_numbers():
         pb.rate_map(_loop(), "kp", [1.0, 2.0], certify_points=-1)
     with pytest.raises(PbcError, match=r"must be a 1-D list of numbers; got shape \(2, 2\)"):
         pb.rate_map(_loop(), "kp", [[1.0, 2.0], [3.0, 4.0]], certify_points=0)
+
+
+def test_json_strings_are_not_numbers_and_ranges_need_width():
+    from pbctune._errors import GainError
+    from pbctune._util._parse import parse_gain, parse_vector
+    from pbctune.cli._ranges import parse_entry
+
+    with pytest.raises(GainError, match=r"""expected numbers, got the string '1' in '\["1"\]'"""):
+        parse_gain('["1"]', 1, "--kp")
+    with pytest.raises(InputError, match="got the string '0.5'"):
+        parse_vector('["0.5"]', 1, "--q-star")
+    assert parse_gain("[1, 2]", 2, "--kp").tolist() == [[1.0, 0.0], [0.0, 2.0]]
+    assert parse_gain("1,2", 2, "--kp").tolist() == [[1.0, 0.0], [0.0, 2.0]]  # a comma list is text by nature
+    with pytest.raises(InputError, match="has lo = hi; give the single value 1 instead"):
+        parse_entry("1:1", "--param m")
+    assert parse_entry("1:2", "--param m") == (1.0, 2.0) and parse_entry("1", "--param m") == 1.0

@@ -10,7 +10,8 @@ from conftest import PEND_EPS as EPS
 from conftest import PEND_LEVEL as LEVEL
 from conftest import PEND_SHARP as SHARP
 from conftest import dense_grid_agrees, package_S_Sdot, pendulum_proof_setup
-from pbctune._certify._proof import _prover, prove_claim, prove_rate
+from pbctune._certify._proof import _prover, prove_claim
+from pbctune._certify._proof_rate import prove_rate
 from pbctune._rigorous import MpmathIVBackend, evaluate
 from pbctune._rigorous._psd import eig_lower_interval
 

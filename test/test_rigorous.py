@@ -207,3 +207,53 @@ def test_psd_arb_proves_exactly_what_holds():
         lam = np.linalg.eigvalsh(A)[0]
         assert eig_lower_arb(balls, lam - 4 * 4 * rad - 1e-9)  # ||R||_2 <= 4 rad for a 4x4 radius matrix
         assert not eig_lower_arb(balls, lam + 1e-6)  # no matrix of the set has lambda_min above the midpoint's
+
+
+def _ill_conditioned_set(rng, d=3):
+    """A symmetric interval matrix ``[C - R, C + R]``: ``C`` with eigenvalues spread over ~4 decades, ``R``
+    relative to ``|C|`` entrywise (as interval evaluations give)."""
+    Q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    lam = np.geomspace(1e-3, 2.0, d) * np.exp(rng.normal(size=d))
+    C = Q @ np.diag(lam) @ Q.T
+    C = 0.5 * (C + C.T)
+    R = np.abs(rng.normal(size=(d, d)))
+    R = 10 ** rng.uniform(-4, -1) * np.abs(C) * 0.5 * (R + R.T)
+    return C, R
+
+
+def test_whitened_psd_test_proves_what_jacobi_cannot_and_nothing_false():
+    """`psd_scaled` (screen) and `psd_scaled_arb` (proof) whiten by the midpoint's inverse root where the Jacobi
+    radius test fails. Every set either proves is positive definite at its vertices and random members; a set
+    holding an indefinite matrix is never proven; and the whitening proves sets the Jacobi test alone cannot."""
+    from pbctune._rigorous._psd import (
+        _pow2_scale,
+        _preconditioned_lower,
+        eig_lower_interval,
+        psd_scaled,
+        psd_scaled_arb,
+    )
+
+    rng = np.random.default_rng(0)
+    gained = 0
+    for _ in range(300):
+        C, R = _ill_conditioned_set(rng)
+        lo, hi = C - R, C + R
+        sc = _pow2_scale(np.diag(C))
+        D = np.outer(sc, sc)
+        jacobi = bool(eig_lower_interval((lo * D)[None], (hi * D)[None])[0] >= 0)  # the Jacobi-scaled test alone
+        screen = bool(psd_scaled(lo[None], hi[None])[0])
+        proof = psd_scaled_arb(to_arb(lo, hi))
+        if proof:
+            members = [C + s * R for s in (np.ones_like(R), -np.ones_like(R))]
+            members += [
+                C + np.triu(E, 1) + np.triu(E, 1).T + np.diag(np.diag(E)) for E in rng.uniform(-1, 1, (50, 3, 3)) * R
+            ]
+            assert min(np.linalg.eigvalsh(M)[0] for M in members) > 0
+        gained += (
+            proof and not jacobi and screen and bool(_preconditioned_lower((lo * D)[None], (hi * D)[None])[0] >= 0)
+        )
+        # the same set shifted so that its midpoint is indefinite: never proven, by either test
+        shift = np.linalg.eigvalsh(C)[0] + 1e-4
+        assert not psd_scaled_arb(to_arb(lo - shift * np.eye(3), hi - shift * np.eye(3)))
+        assert not psd_scaled((lo - shift * np.eye(3))[None], (hi - shift * np.eye(3))[None])[0]
+    assert gained >= 10, gained  # the whitening proves sets the Jacobi radius test fails on

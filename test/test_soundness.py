@@ -32,7 +32,8 @@ from hypothesis import strategies as st
 
 import pbctune as pb
 from pbctune._certify._falsify import _Fn
-from pbctune._certify._proof import prove_claim, prove_rate
+from pbctune._certify._proof import prove_claim
+from pbctune._certify._proof_rate import prove_rate
 
 N_STRUCTURES = 6
 

@@ -11,7 +11,8 @@ from conftest import PEND_EPS as EPS
 from conftest import PEND_LEVEL as LEVEL
 from conftest import PEND_SHARP as SHARP
 from conftest import dense_grid_agrees, pendulum_proof_setup
-from pbctune._certify._proof import _session, prove_claim, prove_rate
+from pbctune._certify._proof import _session, prove_claim
+from pbctune._certify._proof_rate import prove_rate
 from pbctune._rigorous import MpmathIVBackend
 from pbctune._rigorous._psd import _pow2_scale, psd_scaled, psd_scaled_arb
 from pbctune._rigorous._split import SplitProver, _box_lower

@@ -418,7 +418,7 @@ def _region_hessian(fam, fam_opt, Jc, region):
 def prove_certificate(cert, budget_s, seed, say) -> None:
     """`prove_rate` of the best certificate (the sharp one too if time is left); fills ``proven_rate``, ``proof``."""
     from .._errors import PbcError
-    from ._proof import prove_rate
+    from ._proof_rate import prove_rate
 
     t0 = time.perf_counter()
     names = [cert.best.name] + (["sharp"] if cert.best.name != "sharp" else [])

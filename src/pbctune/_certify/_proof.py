@@ -12,9 +12,10 @@ ball arithmetic, on ``Omega_c = {x in B0 : S(x) <= c}``:
 
 The functions proven are written here from the closed loop's own ``M_d^-1``,
 ``U_d`` and ``F_d`` (16)-(17), not from the package's formula (8) for ``Sdot``:
-``Sdot = grad S . F_d grad H_d`` by autodiff. The whole state is branched
-(``2n`` dimensions; the p-structure of issue 10 is not exploited yet).
-`prove_rate` bisects on ``alpha`` for the largest proven rate.
+``Sdot = grad S . F_d grad H_d`` by autodiff. The whole state is branched (``method="full"``,
+``2n`` dimensions) or its configuration half only (``"split"``, with the momentum bounds that
+``S <= c`` implies). `pbctune._certify._proof_rate.prove_rate` bisects on ``alpha`` for the largest
+proven rate.
 """
 
 from __future__ import annotations
@@ -29,9 +30,9 @@ from .._rigorous._arb import ArbBackend
 from .._rigorous._bnb import BoxProver
 from .._rigorous._interval import IntervalBackend
 from .._rigorous._split import SplitProver
-from ._proof_result import ASSUMPTIONS, Proof
+from ._proof_result import ASSUMPTIONS, Proof, claim_of
 
-__all__ = ["Proof", "prove_claim", "prove_rate", "ASSUMPTIONS", "METHODS"]
+__all__ = ["Proof", "prove_claim", "claim_of", "ASSUMPTIONS", "METHODS"]
 
 #: Branch-and-bound methods: "split" partitions the q-half of the state only, with the p bounds that
 #: ``S <= c`` implies (`SplitProver`); "full" partitions the whole state (`BoxProver`).
@@ -455,143 +456,3 @@ def prove_claim(
     t0 = time.perf_counter()
     sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method)
     return _prove_at(sess, float(alpha), t0, t0 + budget_s)
-
-
-def claim_of(certificate, which: str = "best") -> dict:
-    """``closed_loop, lyapunov, region, alpha, level`` of one of a certificate's rates (``"sharp"``, ...)."""
-    rc = certificate.best if which == "best" else getattr(certificate, which)
-    fam, fam_opt = certificate.families
-    if rc.structure in ("constant", "ATK"):
-        lyap = (fam_opt, np.asarray(rc.theta, float).reshape(-1))
-    else:
-        lyap = (fam, np.atleast_1d(np.asarray(rc.epsilon, float)))
-    return {
-        "closed_loop": certificate.closed_loop,
-        "lyapunov": lyap,
-        "region": certificate.region,
-        "alpha": float(rc.rate),
-        "level": float(rc.level),
-        "name": rc.name,
-    }
-
-
-def prove_rate(
-    certificate=None,
-    which: str = "best",
-    *,
-    closed_loop=None,
-    lyapunov=None,
-    region=None,
-    level: Optional[float] = None,
-    alpha_max: Optional[float] = None,
-    budget_s: float = 60.0,
-    rel_tol: float = 2e-3,
-    max_boxes: int = 400_000,
-    k1_floor: Optional[float] = None,
-    adjust_level: bool = True,
-    seed: int = 0,
-    method: str = "full",
-) -> Proof:
-    r"""The largest proven rate of ``S`` on ``Omega_c``: bisection on ``alpha``, the tree reused across steps.
-
-    Give a `Certificate` (and ``which`` of its rates) or the parts
-    (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
-    Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
-    from ``0.9 hi``; each step's screen gets at most 30 % of the budget left (a step that runs out
-    counts as failed), and a rate the screen passes is re-proven in arb at once, so the best rate
-    proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
-    to its own ``-Sdot/(2S)``. The budget is a hard deadline: the re-proof in arb stops at it
-    (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
-    a level whose set leaves the region (a face witness with ``S(w) <= c``) is
-    lowered below ``S(w)`` until (a) is proven; ``info`` records the claimed level
-    and the face witness, and ``level`` is the one proven.
-
-    Returns
-    -------
-    Proof
-        ``proven_rate`` (NaN if none), ``status`` of the claim ``alpha_max`` if
-        given (else of the proven rate), ``info["tried"]``: the rates tried.
-    """
-    t0 = time.perf_counter()
-    deadline = t0 + budget_s
-    if certificate is not None:
-        cl = claim_of(certificate, which)
-        closed_loop, lyapunov, region = cl["closed_loop"], cl["lyapunov"], cl["region"]
-        level = cl["level"] if level is None else level
-        alpha_max = cl["alpha"] if alpha_max is None else alpha_max
-    sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method)
-    st, w = sess.prove_faces(deadline)
-    level_note = None
-    for _ in range(6):  # the claimed level leaves the region: prove on the largest sublevel set the faces allow
-        if st != "refuted" or not adjust_level:
-            break
-        assert w is not None  # a refuted faces proof carries its witness
-        assert level is not None  # _session has taken float(level)
-        new_level = float(w["S"]) * (1 - 1e-6)
-        level_note = level_note or {"claimed_level": float(level), "face_witness": _to_state(sess, w["z"])}
-        sess = _session(closed_loop, lyapunov, region, new_level, k1_floor, max_boxes, seed, method)
-        st, w = sess.prove_faces(deadline)
-    if st != "proven":
-        return _result(
-            sess,
-            st,
-            alpha_max if alpha_max is not None else np.nan,
-            np.nan,
-            t0,
-            w,
-            parts={"(a) faces": st},
-            info=level_note,
-        )
-    hi = _local_rate_of_S(sess.pr)
-    claim_status, claim_witness = None, None
-    if alpha_max is not None and alpha_max > hi:  # above the local rate of S: look for the witness near x*
-        claim_witness = _falsify(sess.pr, alpha_max, sess.level, seed=seed)
-        if claim_witness is not None:
-            claim_witness = dict(claim_witness, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
-            claim_status = "refuted"
-    hi = min(hi, alpha_max) if alpha_max is not None else hi
-    tried, lo, proof = [], 0.0, None
-    a = 0.9 * hi
-    while time.perf_counter() < deadline and hi > 0 and a > 0:
-        remaining = deadline - time.perf_counter()
-        step_end = min(time.perf_counter() + max(0.3 * remaining, 1.0), deadline)
-        st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
-        if st == "proven":
-            # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
-            # rate proven so far is always in hand when the budget ends
-            pf = _prove_at(sess, a, t0, deadline)
-            st = pf.status
-            if pf.status == "proven":
-                proof, lo = pf, a
-            elif pf.status == "refuted" and pf.witness is not None:
-                w = pf.witness
-        tried.append((float(a), st))
-        if st != "proven":
-            hi = min(a, float(w.get("rate_at_witness", a))) if w is not None else a
-            if w is not None and claim_witness is None and alpha_max is not None and a <= alpha_max:
-                claim_status, claim_witness = "refuted", w
-        if hi - lo <= rel_tol * hi:
-            break
-        a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
-    if proof is None:
-        return _result(
-            sess,
-            "inconclusive" if claim_status is None else claim_status,
-            alpha_max if alpha_max is not None else np.nan,
-            np.nan,
-            t0,
-            claim_witness,
-            parts={"(a) faces": "proven"},
-            info={"tried": tried},
-        )
-    if alpha_max is not None:
-        proof.info["claimed_rate"] = float(alpha_max)
-        proof.info["claim_status"] = "proven" if proof.proven_rate >= alpha_max else claim_status or "not proven"
-        if claim_witness is not None and proof.proven_rate < alpha_max:
-            proof.witness = dict(claim_witness, state=_to_state(sess, claim_witness["z"]))
-    proof.info["tried"] = tried
-    if level_note is not None:
-        proof.info.update(level_note)
-        proof.info["level_lowered"] = True
-    proof.seconds = time.perf_counter() - t0
-    return proof

@@ -7,7 +7,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-__all__ = ["Proof", "ASSUMPTIONS"]
+__all__ = ["Proof", "ASSUMPTIONS", "claim_of"]
 
 #: What every proof assumes (reported in `Proof.assumptions`).
 ASSUMPTIONS = (
@@ -99,3 +99,21 @@ class Proof:
             "parts": dict(self.parts),
             "info": {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool, list))},
         }
+
+
+def claim_of(certificate, which: str = "best") -> dict:
+    """``closed_loop, lyapunov, region, alpha, level`` of one of a certificate's rates (``"sharp"``, ...)."""
+    rc = certificate.best if which == "best" else getattr(certificate, which)
+    fam, fam_opt = certificate.families
+    if rc.structure in ("constant", "ATK"):
+        lyap = (fam_opt, np.asarray(rc.theta, float).reshape(-1))
+    else:
+        lyap = (fam, np.atleast_1d(np.asarray(rc.epsilon, float)))
+    return {
+        "closed_loop": certificate.closed_loop,
+        "lyapunov": lyap,
+        "region": certificate.region,
+        "alpha": float(rc.rate),
+        "level": float(rc.level),
+        "name": rc.name,
+    }

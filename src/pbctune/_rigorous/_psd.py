@@ -168,22 +168,73 @@ def _pow2_scale(d):
     return np.where(ok, np.exp2(-np.round(0.5 * np.log2(np.where(ok, d, 1.0)))), 1.0)
 
 
+def _inverse_root(C):
+    """``X = Lambda^(-1/2) Q^T`` with ``X C X^T ~ I`` for the symmetric midpoints ``C`` (batch, d, d), and where it exists.
+
+    Any nonsingular ``X`` makes ``X A X^T`` positive definite exactly when ``A`` is; this one
+    whitens the midpoint, so that the radius is measured against ``I`` instead of ``lambda_min(C)``.
+    """
+    C = 0.5 * (C + np.swapaxes(C, -1, -2))
+    w, Q = np.linalg.eigh(C)
+    ok = np.all(np.isfinite(w), axis=-1) & (w[..., 0] > 0)
+    ws = np.where(ok[..., None], w, 1.0)
+    X = np.swapaxes(Q / np.sqrt(ws)[..., None, :], -1, -2)
+    return X, ok
+
+
+def _preconditioned_lower(lo, hi):
+    """Screen bound of ``lambda_min`` of ``{X A X^T : A in [lo, hi]}`` with ``X`` the midpoint's inverse root.
+
+    ``X (C + E) X^T = X C X^T + X E X^T`` and ``|X E X^T| <= |X| R |X|^T``: the radius test of
+    `eig_lower_interval` on the whitened matrix. Positive where the matrices of ``[lo, hi]`` are proven
+    (up to float rounding: a screen) positive definite; ``-inf`` where the midpoint is not.
+    """
+    fin = np.all(np.isfinite(lo) & np.isfinite(hi), axis=(-1, -2))
+    lo = np.where(fin[..., None, None], lo, 0.0)
+    hi = np.where(fin[..., None, None], hi, 0.0)
+    C, R, empty = _mid_rad(lo, hi)
+    X, ok = _inverse_root(C)
+    Xa = np.abs(X)
+    Cw = X @ C @ np.swapaxes(X, -1, -2)
+    Rw = Xa @ R @ np.swapaxes(Xa, -1, -2)
+    Cw = 0.5 * (Cw + np.swapaxes(Cw, -1, -2))
+    out = eig_lower_interval(Cw - Rw, Cw + Rw) - 1e-9  # the whitened midpoint is I: 1e-9 covers its rounding
+    return np.where(fin & ok & ~empty, out, -np.inf)
+
+
 def psd_scaled(lo, hi, shift=0.0):
     """Screen: every symmetric matrix of ``[lo, hi]`` minus ``shift I`` positive semidefinite, after Jacobi scaling.
 
     ``M >= 0`` iff ``D M D >= 0`` for a positive diagonal ``D``; scaling by powers of two (the midpoint's diagonal)
-    makes the radius test of `eig_lower_interval` work on badly scaled matrices.
+    makes the radius test of `eig_lower_interval` work on badly scaled matrices. Where that test fails, the
+    scaled matrices are also whitened by their midpoint's inverse root ``X`` (`_preconditioned_lower`): on a
+    nearly singular midpoint (a certificate whose ``S`` is ill conditioned) the radius then counts against
+    ``X C X^T = I``, not against the small ``lambda_min(C)``. PERA S1's decrease near the equilibrium needs it.
     """
     m = lo.shape[-1]
     lo = lo - shift * np.eye(m)
     hi = hi - shift * np.eye(m)
     s = _pow2_scale(0.5 * (np.diagonal(lo, axis1=-2, axis2=-1) + np.diagonal(hi, axis1=-2, axis2=-1)))
     D = s[..., :, None] * s[..., None, :]
-    return eig_lower_interval(lo * D, hi * D) >= 0
+    lo, hi = lo * D, hi * D
+    ok = np.asarray(eig_lower_interval(lo, hi) >= 0)
+    retry = ~ok
+    if ok.ndim and retry.any():
+        ok = ok.copy()
+        ok[retry] = _preconditioned_lower(lo[retry], hi[retry]) >= 0
+    elif not ok.ndim and retry:
+        ok = np.asarray(_preconditioned_lower(lo[None], hi[None])[0] >= 0)
+    return ok
 
 
 def psd_scaled_arb(A, shift: float = 0.0) -> bool:
-    """`psd_scaled` proven in arb (the same power-of-two scaling, exact)."""
+    """`psd_scaled` proven in arb: the same power-of-two scaling (exact), then, if needed, the whitening.
+
+    The whitening ``X`` is a float matrix (the midpoint's inverse root); ``X A X^T`` is enclosed in arb
+    (every product and sum rounded outward), so that proving it positive definite proves ``A`` so. ``X`` is
+    nonsingular when it is finite: ``Lambda^(-1/2) Q^T`` with ``Q`` orthogonal in floats, checked below by
+    the proof itself (a singular ``X`` would make ``X A X^T`` singular, which the Cholesky cannot pass).
+    """
     from flint import arb
 
     A = np.asarray(A, dtype=object)
@@ -195,4 +246,27 @@ def psd_scaled_arb(A, shift: float = 0.0) -> bool:
     lo, hi = arb_bounds(np.diagonal(A))
     s = _pow2_scale(0.5 * (lo + hi))
     D = np.array([[arb(float(s[i] * s[j])) for j in range(m)] for i in range(m)], dtype=object)
-    return eig_lower_arb(A * D, 0.0)
+    AD = A * D
+    if eig_lower_arb(AD, 0.0):
+        return True
+    return _whitened_arb(AD)
+
+
+def _whitened_arb(A) -> bool:
+    """Prove every symmetric matrix of the arb-ball matrix ``A`` positive definite via ``X A X^T``."""
+    from flint import arb
+
+    from ._arb import arb_bounds
+
+    m = A.shape[0]
+    sym_ok = all(A[i, j].overlaps(A[j, i]) for i in range(m) for j in range(i))
+    if not sym_ok or not all(a.is_finite() for a in A.ravel()):
+        return False
+    As = np.array([[A[i, j].intersection(A[j, i]) for j in range(m)] for i in range(m)], dtype=object)
+    lo, hi = arb_bounds(As)
+    X, ok = _inverse_root(0.5 * (lo + hi)[None])
+    if not (ok[0] and np.all(np.isfinite(X[0]))):
+        return False
+    Xa = np.array([[arb(float(v)) for v in row] for row in X[0]], dtype=object)
+    B = Xa.dot(As).dot(Xa.T)
+    return eig_lower_arb(B, 0.0)

@@ -117,13 +117,29 @@ def parse_range(text, *, positive=True, what="--range"):
     return lo, hi
 
 
+def _first_string(value: Any) -> Any:
+    """The first string inside a parsed JSON value (lists nested to any depth), or None."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list):
+        for v in value:
+            found = _first_string(v)
+            if found is not None:
+                return found
+    return None
+
+
 def _load_list(t: str, what: str, expected: str, error: type) -> Any:
     """``t`` as JSON (when it starts with ``[``) or as a comma list of numbers."""
     if t.startswith("["):
         try:
-            return json.loads(t)
+            value = json.loads(t)
         except ValueError:
             raise error(f"{what}: {_short(t)} is not valid JSON; expected {expected}.") from None
+        text = _first_string(value)
+        if text is not None:  # JSON strings are text, not numbers ("[\"1\"]" is a typo or a quoting accident)
+            raise error(f"{what}: expected numbers, got the string {text!r} in {_short(t)}; expected {expected}.")
+        return value
     parts = [s.strip() for s in t.split(",")]
     if any(not s for s in parts):
         raise error(f"{what}: empty entry in {_short(t)}; expected {expected}.")

@@ -35,6 +35,8 @@ def parse_entry(text: str, what: str):
         return vals[0]
     if vals[0] > vals[1]:
         raise InputError(f"{what}: the range {text!r} has lo > hi; write it as lo:hi.")
+    if vals[0] == vals[1]:
+        raise InputError(f"{what}: the range {text!r} has lo = hi; give the single value {parts[0].strip()} instead.")
     return (vals[0], vals[1])
 
 
