@@ -225,3 +225,11 @@ def test_json_strings_are_not_numbers_and_ranges_need_width():
     with pytest.raises(InputError, match="has lo = hi; give the single value 1 instead"):
         parse_entry("1:1", "--param m")
     assert parse_entry("1:2", "--param m") == (1.0, 2.0) and parse_entry("1", "--param m") == 1.0
+
+
+def test_reproduce_refuses_bad_proof_options(tmp_path):
+    with pytest.raises(InputError, match="prove must be True or False; got 'no'"):
+        pb.reproduce(tmp_path / "r", prove="no", progress=False)
+    with pytest.raises(InputError, match="prove_budget_s: expected a positive number"):
+        pb.reproduce(tmp_path / "r", prove=True, prove_budget_s=0, progress=False)
+    assert not (tmp_path / "r").exists()

@@ -431,7 +431,7 @@ def prove_certificate(cert, budget_s, seed, say) -> None:
         # boxes of 1e-6 of the region; the proof's level is reported with it
         level = float(getattr(cert, name).level) * (1 - 1e-6)
         try:
-            pf = prove_rate(cert, name, level=level, budget_s=left, seed=seed)
+            pf = prove_rate(cert, name, level=level, budget_s=left, seed=seed, method="split")
         except PbcError as exc:  # e.g. a primitive the interval interpreter does not cover, or a Ball region
             cert.proof = {"status": "inconclusive", "certificate": name, "reason": str(exc)}
             continue

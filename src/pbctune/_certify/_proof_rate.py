@@ -14,23 +14,28 @@ import numpy as np
 from ._proof import _falsify, _local_rate_of_S, _prove_at, _result, _session, _to_state
 from ._proof_result import Proof, claim_of
 
-__all__ = ["LEVEL_BACKOFF", "prove_rate"]
+__all__ = ["FACES_SHARE", "LEVEL_BACKOFF", "prove_rate"]
 
 
-#: Levels tried below the claimed one, as relative drops, when the faces' proof is inconclusive there. On the
-#: claimed level the minimum of S over the boundary must be enclosed to its own margin (1e-6 relative; PERA S1
-#: and the Pelican did not finish in minutes); 0.1 % or 1 % below it their faces take about a second.
-LEVEL_BACKOFF = (1e-3, 1e-2)
+#: Levels tried below the claimed one when the faces' proof is inconclusive there: (relative drop, share of the
+#: budget). On the claimed level the minimum of S over the boundary must be enclosed to its own margin (1e-6
+#: relative). Measured on PERA S1 (2 cores): the faces take 65 s on the claimed level, 48 s at 0.1 % below it and
+#: 46 s at 1 %, so one step of 1 % is kept, for loops whose faces are harder than that.
+LEVEL_BACKOFF = ((1e-2, 0.3),)
+
+#: Share of the budget for the faces on the claimed level (and on each level a face witness forces).
+FACES_SHARE = 0.5
 
 
 def _faces(make, level, adjust_level, t0, deadline):
     """``(session, status, witness, note)``: (a) proven on the claimed level, or on the largest level below it found.
 
     A face witness inside the claimed set lowers the level below its ``S`` (the set leaves the region); an
-    inconclusive proof, given a quarter of the budget, is retried on the levels of `LEVEL_BACKOFF`. ``note``
+    inconclusive proof, given `FACES_SHARE` of the budget, is retried on the levels of `LEVEL_BACKOFF`. ``note``
     records the claimed level and why it was lowered (None if it was not). ``make(c)`` is the session at level ``c``.
     """
-    share = 0.25 * (deadline - t0)
+    budget = deadline - t0
+    share = FACES_SHARE * budget
     sess = make(level)
     st, w = sess.prove_faces(min(deadline, time.perf_counter() + share))
     note = None
@@ -42,13 +47,13 @@ def _faces(make, level, adjust_level, t0, deadline):
         sess = make(float(w["S"]) * (1 - 1e-6))
         st, w = sess.prove_faces(min(deadline, time.perf_counter() + share))
     base = sess.level
-    for drop in LEVEL_BACKOFF if adjust_level else ():
+    for drop, part in LEVEL_BACKOFF if adjust_level else ():
         if st != "inconclusive" or time.perf_counter() >= deadline:
             break
         note = note or {"claimed_level": float(level)}
         note["faces_inconclusive_at"] = float(sess.level)
         sess = make(base * (1 - drop))
-        st, w = sess.prove_faces(min(deadline, time.perf_counter() + share))
+        st, w = sess.prove_faces(min(deadline, time.perf_counter() + part * budget))
     return sess, st, w, note
 
 
@@ -81,7 +86,7 @@ def prove_rate(
     (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
     a level whose set leaves the region (a face witness with ``S(w) <= c``) is
     lowered below ``S(w)`` until (a) is proven, and a level whose faces' proof is inconclusive
-    within a quarter of the budget is lowered by 0.1 %, then 1 % (`LEVEL_BACKOFF`); ``info`` records
+    within half of the budget is lowered by 1 % (`LEVEL_BACKOFF`); ``info`` records
     the claimed level (and the face witness, or the level where the faces were inconclusive), and
     ``level`` is the one proven.
 

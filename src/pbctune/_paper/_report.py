@@ -171,27 +171,29 @@ def _rates_blocks(result):
         )
     )
     rows = []
+    proved = any(result.sets[s].certificate.proof is not None for s in names)  # `reproduce(prove=True)`
     for s in names:
         c = result.sets[s].certificate
         tr = c.true_local_rate
-        rows.append(
-            [
-                s,
-                _num(tr, 5),
-                _num(c.empirical_rate, 5) + _pct(c.empirical_rate, tr),
-                _num(c.paper.rate, 4) + _pct(c.paper.rate, tr) + " NOT a bound",
-                _num(c.corrected.rate, 3) + _pct(c.corrected.rate, tr),
-                _num(c.sharp.rate, 4) + _pct(c.sharp.rate, tr),
-                _num(c.optimized.rate, 5) + _pct(c.optimized.rate, tr),
-            ]
-        )
-    B.append(
-        (
-            "table",
-            ["set", "true", "empirical", "paper (13), not a valid bound", "corrected (E7)", "sharp", "optimized"],
-            rows,
-        )
-    )
+        row = [
+            s,
+            _num(tr, 5),
+            _num(c.empirical_rate, 5) + _pct(c.empirical_rate, tr),
+            _num(c.paper.rate, 4) + _pct(c.paper.rate, tr) + " NOT a bound",
+            _num(c.corrected.rate, 3) + _pct(c.corrected.rate, tr),
+            _num(c.sharp.rate, 4) + _pct(c.sharp.rate, tr),
+            _num(c.optimized.rate, 5) + _pct(c.optimized.rate, tr),
+        ]
+        if proved:
+            pf = c.proof or {}
+            row.append(
+                f"{_num(c.proven_rate, 4)}{_pct(c.proven_rate, tr)} ({pf.get('certificate', '?')} S)"
+                if np.isfinite(c.proven_rate)
+                else str(pf.get("status", "not computed"))
+            )
+        rows.append(row)
+    head = ["set", "true", "empirical", "paper (13), not a valid bound", "corrected (E7)", "sharp", "optimized"]
+    B.append(("table", head + (["proven (rigorous, arb)"] if proved else []), rows))
     rows = []
     for s in names:
         r = result.sets[s]

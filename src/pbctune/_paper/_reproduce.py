@@ -123,6 +123,8 @@ def reproduce(
     progress=True,
     verbose=False,
     force=False,
+    prove=False,
+    prove_budget_s=180.0,
 ) -> ReproduceResult:
     r"""Reproduce Section 5 of the paper: PERA with the gain sets S1-S3 of Table 1.
 
@@ -169,6 +171,13 @@ def reproduce(
         Print progress lines to stderr (or pass each to a callable).
     verbose : bool
         Also forward `certify`'s own progress messages.
+    prove : bool
+        Also prove each set's best certificate with rigorous arithmetic (`certify`'s ``prove``): its
+        ``proven_rate`` and ``proof`` go into ``rates.json`` and a "proven" column into the report.
+    prove_budget_s : float
+        Wall-clock budget of each set's proof. Default 180 s: alone on 2 cores, PERA S1's faces take about
+        65 s and its proof reaches 0.95 of the sampled rate in 180 s. The three sets run concurrently, so
+        on 2 cores each proof gets less of the machine: give more time where a set ends inconclusive.
     force : bool
         Replace an earlier run in ``out_dir`` (complete or not). Without it, a folder that holds
         any of the files listed in `OUTPUTS` is refused before anything is computed. Only those
@@ -184,7 +193,7 @@ def reproduce(
     ReproduceResult
     """
     from .._loop._pid import pid_pbc
-    from .._util._parse import parse_count, parse_seed, parse_vector
+    from .._util._parse import parse_count, parse_positive, parse_seed, parse_vector
     from ..models import pera
     from ._section5 import PERA_GAIN_SETS, PERA_Q_STAR
 
@@ -211,6 +220,9 @@ def reproduce(
     seed = parse_seed(seed, "seed")
     if not isinstance(force, (bool, np.bool_)):
         raise InputError(f"force must be True or False; got {force!r}.")
+    if not isinstance(prove, (bool, np.bool_)):
+        raise InputError(f"prove must be True or False; got {prove!r}.")
+    prove_budget_s = parse_positive(prove_budget_s, "prove_budget_s", unit="of seconds")
     out_dir = _check_out_dir(out_dir, bool(force))
     run_id = new_run_id()
     inputs = {
@@ -225,6 +237,8 @@ def reproduce(
         "figures": bool(figures),
         "rel_tol": rel_tol,
         "participation_threshold": participation_threshold,
+        "prove": bool(prove),
+        "prove_budget_s": prove_budget_s if prove else None,
     }
 
     system = pera() if inertia is None else pera(I1=inertia[0], I2=inertia[1], I3=inertia[2])
@@ -257,6 +271,8 @@ def reproduce(
     # certificate is the one it is alone: certify is deterministic, and one BLAS thread is set here for
     # all of them (certify's own limit, nested in threads, would restore another thread's setting).
     certify_kw = {"n_samples": n_samples, "n_verify": n_verify, "optimize": optimize, "seed": seed}
+    if prove:
+        certify_kw.update(prove=True, prove_budget_s=prove_budget_s)
     tasks = [
         functools.partial(
             _run_gain_set,

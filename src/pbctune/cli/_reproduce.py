@@ -94,6 +94,8 @@ def _reproduce_into(reproduce, args, inertia, q0, t_final, samples, verify, iner
         progress=not args.quiet,
         verbose=args.verbose,
         force=args.force,
+        prove=bool(getattr(args, "prove", False)),
+        prove_budget_s=_positive(getattr(args, "prove_budget", "180"), "--prove-budget"),
     )
 
 
@@ -340,6 +342,12 @@ def register(subparsers):
     r.add_argument("--seed", type=seed_type(), default=0, help="sampling seed of the certificates (default 0)")
     r.add_argument("--no-optimize", action="store_true", help="skip the optimized certificates (faster)")
     r.add_argument("--no-figures", action="store_true", help="write no figures (report without them)")
+    r.add_argument(
+        "--prove",
+        action="store_true",
+        help="also prove each set's certified rate with rigorous arithmetic (rates.json: proven_rate, proof)",
+    )
+    r.add_argument("--prove-budget", default="180", help="seconds for each set's proof with --prove (default 180)")
     r.add_argument("--quiet", action="store_true", help="no progress messages")
     r.add_argument("--verbose", action="store_true", help="also show the certificate's own progress messages")
     add_force_argument(r, "the files (rates.json, claims.json, figures, report, manifest.json)")
