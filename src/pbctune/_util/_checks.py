@@ -98,8 +98,12 @@ def check_flag(value, name: str) -> bool:
 def real_array(value: Any, what: str, remedy: str) -> np.ndarray:
     """``value`` as a float array; an `InputError` naming ``what`` for strings, booleans, None, complex or ragged rows.
 
-    ``remedy`` (lower case, no final stop) ends the message.
+    ``remedy`` (lower case, no final stop) ends the message. Arrays of real numbers (numpy or JAX) take a
+    fast path: only lists and other objects are inspected entry by entry.
     """
+    dtype = getattr(value, "dtype", None)
+    if dtype is not None and np.dtype(dtype).kind in "fiu":  # floats and integers: no per-entry check needed
+        return np.asarray(value, dtype=np.float64)
     try:
         obj = np.asarray(value, dtype=object)
     except ValueError:
