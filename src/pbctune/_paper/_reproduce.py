@@ -11,7 +11,7 @@ from typing import Optional, Sequence
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .._errors import InputError, OutputError, PbcError
+from .._errors import OutputError, PbcError
 from .._loop._spectra import joint_true_rates
 from .._simulate._decay import _tail_envelope, joint_empirical_rates
 from .._util._concurrent import run_concurrently
@@ -193,6 +193,7 @@ def reproduce(
     ReproduceResult
     """
     from .._loop._pid import pid_pbc
+    from .._util._checks import check_flag
     from .._util._parse import parse_count, parse_positive, parse_seed, parse_vector
     from ..models import pera
     from ._section5 import PERA_GAIN_SETS, PERA_Q_STAR
@@ -218,12 +219,9 @@ def reproduce(
     n_samples = parse_count(n_samples, "n_samples")
     n_verify = parse_count(n_verify, "n_verify")
     seed = parse_seed(seed, "seed")
-    if not isinstance(force, (bool, np.bool_)):
-        raise InputError(f"force must be True or False; got {force!r}.")
-    if not isinstance(prove, (bool, np.bool_)):
-        raise InputError(f"prove must be True or False; got {prove!r}.")
+    force, prove = check_flag(force, "force"), check_flag(prove, "prove")
     prove_budget_s = parse_positive(prove_budget_s, "prove_budget_s", unit="of seconds")
-    out_dir = _check_out_dir(out_dir, bool(force))
+    out_dir = _check_out_dir(out_dir, force)
     run_id = new_run_id()
     inputs = {
         "inertia": inertia,
@@ -237,7 +235,7 @@ def reproduce(
         "figures": bool(figures),
         "rel_tol": rel_tol,
         "participation_threshold": participation_threshold,
-        "prove": bool(prove),
+        "prove": prove,
         "prove_budget_s": prove_budget_s if prove else None,
     }
 

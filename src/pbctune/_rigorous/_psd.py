@@ -217,13 +217,10 @@ def psd_scaled(lo, hi, shift=0.0):
     s = _pow2_scale(0.5 * (np.diagonal(lo, axis1=-2, axis2=-1) + np.diagonal(hi, axis1=-2, axis2=-1)))
     D = s[..., :, None] * s[..., None, :]
     lo, hi = lo * D, hi * D
-    ok = np.asarray(eig_lower_interval(lo, hi) >= 0)
+    ok = np.array(eig_lower_interval(lo, hi) >= 0)
     retry = ~ok
-    if ok.ndim and retry.any():
-        ok = ok.copy()
+    if retry.any():  # boolean indexing also selects a single (0-d) matrix
         ok[retry] = _preconditioned_lower(lo[retry], hi[retry]) >= 0
-    elif not ok.ndim and retry:
-        ok = np.asarray(_preconditioned_lower(lo[None], hi[None])[0] >= 0)
     return ok
 
 
