@@ -124,3 +124,79 @@ def test_scaled_psd_tests_and_box_lower_bound():
         vals = 0.2 + p @ b + 0.5 * lam * np.sum(p**2, axis=1)
         bound = _box_lower(np.array([0.2]), np.abs(b)[None], np.array([lam]), hb[None])[0]
         assert vals.min() >= bound - 1e-12
+
+
+def test_split_score_bisects_where_the_forms_lose_most():
+    """The smear rule cuts across a stiff direction first; zero-width coordinates are never chosen."""
+    from pbctune._rigorous._split_forms import split_score
+
+    w = np.array([[1.0, 1.0], [1.0, 1.0], [0.0, 1.0], [1.0, 0.5]])
+    smear = np.array([[1.0, 0.01], [0.01, 1.0], [5.0, 1.0], [np.nan, 1.0]])
+    assert list(np.argmax(split_score(w, smear), axis=1)) == [0, 1, 1, 0]  # the last: no smear, the widest
+    assert list(np.argmax(split_score(w, None), axis=1)) == [0, 0, 1, 0]
+
+
+@pytest.fixture(scope="module")
+def pelican_session():
+    """Pelican arm under PID-PBC: ``M(q)`` varies, so ``Sd`` is cubic in ``p`` and strongly concave in one direction."""
+    cl = pb.pid_pbc(pb.models.pelican(), kp=[5, 5], ki=[50, 50], q_star=[0.6, -0.4])
+    fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
+    region = pb.Box(q_radius=0.1, p_radius=[0.19537272, 0.02284242])
+    level = 0.0101
+    sess = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split")
+    return cl, fam, region, level, sess
+
+
+def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_cannot(pelican_session):
+    """Around ``p0`` (`SplitProver._shift`): value and p-gradient enclosures of S and Sd hold at sampled ``e``
+    of each box (autodiff at points), in float and in arb; on boxes near the edge of a small ``alpha``'s reach,
+    the S-procedure around ``p = 0`` fails where the one around ``p0`` passes, and arb confirms those leaves."""
+    import jax
+
+    from pbctune._certify._proof import _model_functions
+
+    cl, fam, region, level, sess = pelican_session
+    pr = sess.pr
+    S_fn, Sd_fn = _model_functions(cl, fam, region.coordinates)
+    th = np.array([0.0103107])
+    gS = jax.jit(jax.vmap(jax.grad(S_fn), in_axes=(0, None)))
+    gSd = jax.jit(jax.vmap(jax.grad(Sd_fn), in_axes=(0, None)))
+    rng = np.random.default_rng(5)
+    # small boxes 0.1-0.3 h from x*, where Sd's p-Hessian is ~ -4e4 in one direction (measured)
+    # two boxes where the S-procedure around p = 0 fails at alpha = 0.8 (found by the prover's own tree), and
+    # random ones 0.1-0.25 h from x*
+    c = np.vstack(
+        [
+            [-0.0123, 0.0189],
+            [0.0064, -0.0186],
+            rng.uniform(0.1, 0.25, size=(22, 2)) * rng.choice([-1.0, 1.0], size=(22, 2)) * pr.hq,
+        ]
+    )
+    lo, hi = c - 2e-3 * pr.hq, c + 2e-3 * pr.hq
+    E = pr.enclose(lo, hi)
+    k_sh = np.nonzero(np.isfinite(E["sd0h"][0]))[0]
+    assert len(k_sh) >= 5 and np.any(np.abs(E["ph"][k_sh]) > 0)
+    for k in k_sh:
+        e = rng.uniform(lo[k], hi[k], size=(200, 2))
+        Z = np.hstack([e, np.broadcast_to(E["ph"][k], e.shape)])
+        S, Sd = (np.asarray(a) for a in pr.point(Z, th))
+        for v, key in ((S, "s0h"), (Sd, "sd0h")):
+            tol = 1e-12 * max(1.0, np.abs(v).max())
+            assert np.all((E[key][0][k] - tol <= v) & (v <= E[key][1][k] + tol)), key
+        for g, key in ((np.asarray(gS(Z, th))[:, 2:], "bSh"), (np.asarray(gSd(Z, th))[:, 2:], "bSdh")):
+            tol = 1e-12 * max(1.0, np.abs(g).max())
+            assert np.all((E[key][0][k] - tol <= g) & (g <= E[key][1][k] + tol)), key
+    # the screen: some far boxes pass only around p0, and arb re-proves them there
+    alpha = 0.8
+    sc = pr.screen(E, alpha, sess.k1_floor)
+    shifted = np.nonzero(sc["ok"] & E["shifted"] & (sc["kinds"] == "far"))[0]
+    assert set(shifted) >= {0}
+    from pbctune._rigorous._split import _STree
+
+    tree = _STree(lo, hi, np.zeros(len(lo), int), E, False).take(shifted)
+    res = pr.confirm_tree(tree, sc["kinds"][shifted], alpha, level, sess.k1_floor)
+    assert np.all(res["ok"])
+    # the forms around p = 0 alone do not prove them: the same leaves with the shift switched off fail in arb
+    tree.E["shifted"][:] = False
+    res0 = pr.confirm_tree(tree, sc["kinds"][shifted], alpha, level, sess.k1_floor)
+    assert not np.any(res0["ok"])

@@ -211,7 +211,8 @@ class _Session:
         if tree is not None and len(tree.depth):
             self.depth = max(self.depth, int(tree.depth.max()))
 
-    def prove_faces(self, deadline):
+    def prove_faces(self, deadline, screen_deadline=None):
+        """(a) on this level: ``(status, witness)``; the screen stops at ``screen_deadline`` (default: ``deadline``)."""
         if self.faces is not None:
             return self.faces
         pr, c = self.pr, self.level
@@ -226,7 +227,7 @@ class _Session:
             0.0,
             c,
             0.0,
-            deadline=deadline,
+            deadline=deadline if screen_deadline is None else min(deadline, screen_deadline),
             max_boxes=self.max_boxes,
             faces=True,
             witness_fn=_witness_fn(pr, 0.0, c, True),

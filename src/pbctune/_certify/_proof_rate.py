@@ -14,7 +14,7 @@ import numpy as np
 from ._proof import _falsify, _local_rate_of_S, _prove_at, _result, _session, _to_state
 from ._proof_result import Proof, claim_of
 
-__all__ = ["FACES_SHARE", "LEVEL_BACKOFF", "prove_rate"]
+__all__ = ["FACES_SCREEN_SHARE", "FACES_SHARE", "LEVEL_BACKOFF", "prove_rate"]
 
 
 #: Levels tried below the claimed one when the faces' proof is inconclusive there: (relative drop, share of the
@@ -25,6 +25,11 @@ LEVEL_BACKOFF = ((1e-2, 0.3),)
 
 #: Share of the budget for the faces on the claimed level (and on each level a face witness forces).
 FACES_SHARE = 0.5
+
+#: Share of the budget for the float screen of the faces on the claimed level (the arb re-proof has the rest of
+#: `FACES_SHARE`). Measured (2 cores): PERA S1's screen takes 7 s there; the inertia-wheel pendulum's set touches
+#: the wheel-speed face and its screen does not finish in 20 s, while 1 % lower it is proven in 3 s.
+FACES_SCREEN_SHARE = 0.15
 
 
 def _faces(make, level, adjust_level, t0, deadline):
@@ -37,7 +42,10 @@ def _faces(make, level, adjust_level, t0, deadline):
     budget = deadline - t0
     share = FACES_SHARE * budget
     sess = make(level)
-    st, w = sess.prove_faces(min(deadline, time.perf_counter() + share))
+    # the claimed level: a set that touches a face within the 1e-6 margin makes the screen split without end,
+    # so the screen gets `FACES_SCREEN_SHARE`; a screen that finishes gets the rest of the share for arb
+    now = time.perf_counter()
+    st, w = sess.prove_faces(min(deadline, now + share), now + FACES_SCREEN_SHARE * budget)
     note = None
     for _ in range(6):  # the claimed level leaves the region: prove on the largest sublevel set the faces allow
         if st != "refuted" or not adjust_level:

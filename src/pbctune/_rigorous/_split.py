@@ -55,6 +55,7 @@ from ._interval import IntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_upper_interval, psd_scaled
 from ._split_arb import LAM_SHARE, _lower_matrix, _mask_value, confirm_chunk
+from ._split_forms import block_form, mv_pgrad, mv_value, one_p_form, split_score
 
 __all__ = ["SplitProver"]
 
@@ -184,28 +185,26 @@ class SplitProver:
         def sl(v, *ix):
             return v[0][ix], v[1][ix]
 
-        box, mid, e_rows, reg = slice(0, K), slice(K, 2 * K), slice(0, K), slice(K, 2 * K)
+        box, e_rows, reg = slice(0, K), slice(0, K), slice(K, 2 * K)
         E: dict = {"m": m, "r": r, "near": near, "bad": bad, "bad_hull": bad_hull}
         if faces:
             E["fj"], E["fs"] = fj, fs
 
         def value(v, g):  # natural form on the box intersected with the mean-value form
-            nat = sl(v, box)
-            c = sl(v, mid)
-            dv = np.sum(_absmax(*sl(g, box, slice(0, n))) * r, axis=1)
-            return _intersect(nat, (c[0] - dv, c[1] + dv))
+            return mv_value(v, g, r, n)
 
-        def pgrad(g, Hm):  # grad_p at p_hat: natural form intersected with the mean-value form (Hessian on e's rows)
-            nat = sl(g, box, slice(n, 2 * n))
-            c = sl(g, mid, slice(n, 2 * n))
-            Hpe = sl(Hm, e_rows, slice(n, 2 * n), slice(0, n))
-            dv = np.einsum("kij,kj->ki", _absmax(*Hpe), r)
-            out = _intersect(nat, (c[0] - dv, c[1] + dv))
+        def pgrad(g, Hm):  # grad_p at p_hat, the same (Hessian on e's rows); 0 in the face's fixed coordinate
+            out = mv_pgrad(g, sl(Hm, e_rows), r, n)
             return np.where(free, out[0], 0.0), np.where(free, out[1], 0.0)
 
         E["s0"], E["bS"] = value(S, gS), pgrad(gS, HS)
+        # the bisection's choice (`split`): how much each e coordinate adds to the mean-value forms' width
+        E["smear"] = _absmax(*sl(gS, box, slice(0, n))) * r
         if not faces:
             E["sd0"], E["bSd"] = value(Sd, gSd), pgrad(gSd, HSd)
+            E["smear"] = E["smear"] / np.maximum(np.max(E["smear"], axis=1, keepdims=True), 1e-300) + _absmax(
+                *sl(gSd, box, slice(0, n))
+            ) * r / np.maximum(np.max(_absmax(*sl(gSd, box, slice(0, n))) * r, axis=1, keepdims=True), 1e-300)
         # the near test's blocks, on the hull (NaN where not near; none on faces)
         for key, Hm in () if faces else (("HS", HS), ("HSd", HSd)):
             for part, ix in (("_ee", (slice(0, n), slice(0, n))), ("_pe", (slice(n, 2 * n), slice(0, n)))):
@@ -230,6 +229,7 @@ class SplitProver:
             P = np.where((ok_A & ~drop)[:, None], P, hp)
         E["P"] = P
         E["tau"] = np.full(K, np.nan)  # the far test's S-procedure multiplier, set by each screen
+        E["shifted"] = np.zeros(K, bool)  # whether that multiplier is for the forms around p0 (`_shift`)
         E["e2max"] = np.sum(np.maximum(lo**2, hi**2), axis=1)
         # Hessians in p on B x [-P, P] (not needed for dropped boxes)
         need = np.nonzero(~drop & ~bad)[0]
@@ -242,7 +242,48 @@ class SplitProver:
                 dst[0][need], dst[1][need] = src[0][:, n:, n:], src[1][:, n:, n:]
             E["bad"][need] |= badp
         E["CS"], E["CSd"] = CS, CSd
+        self._shift(E, lo, hi, need, bk_cls)
         return E
+
+    def _shift(self, E, lo, hi, need, bk_cls):
+        """The far test's forms around ``p0`` instead of ``p = 0``: ``E["ph"]``, ``E["s0h"]``, ``E["bSh"]``, ...
+
+        ``p0`` is the maximizer of the midpoint model of ``Sd`` in ``p`` (clipped to ``[-P, P]``). Where ``Sd``
+        is strongly concave in ``p`` and ``grad_p Sd`` varies fast with ``e``, the value and gradient at
+        ``p = 0`` are large terms that cancel at the maximum, and their enclosures, each of the width of a
+        large term, cannot show it; around ``p0`` the gradient is small and the value is the maximum's.
+        Any ``p0`` in ``[-P, P]`` is sound: the expansion holds on the segment to every ``p`` there.
+        """
+        n, K = self.n, len(lo)
+        ph = np.zeros((K, n))
+        E["ph"] = ph
+        for key in ("s0h", "sd0h"):
+            E[key] = (np.full(K, np.nan), np.full(K, np.nan))
+        for key in ("bSh", "bSdh"):
+            E[key] = (np.full((K, n), np.nan), np.full((K, n), np.nan))
+        if not len(need):
+            return
+        Hm = 0.5 * (E["CSd"][0][need] + E["CSd"][1][need])
+        bm = 0.5 * (E["bSd"][0][need] + E["bSd"][1][need])
+        w, U = np.linalg.eigh(0.5 * (Hm + np.swapaxes(Hm, 1, 2)))
+        neg = w < -1e-12 * np.max(np.abs(w), axis=1, keepdims=True)
+        inv = np.where(neg, 1.0 / np.where(neg, w, -1.0), 0.0)  # the concave directions only
+        p0 = -np.einsum("kij,kj,klj,kl->ki", U, inv, U, bm)
+        P = E["P"][need]
+        p0 = np.clip(np.where(np.isfinite(p0), p0, 0.0), -P, P)
+        ph[need] = p0
+        ln, hn = lo[need], hi[need]
+        m, r = E["m"][need], E["r"][need]
+        L, H = self._full(np.vstack([ln, m]), np.vstack([hn, m]), np.vstack([p0, p0]), np.vstack([p0, p0]))
+        (S, Sd), b0 = self._eval(self.base.J0, L, H, bk_cls)
+        (gS, gSd), b1 = self._eval(self.base.J1, L, H, bk_cls)
+        (HS, HSd), b2 = self._eval(self.base.J2, *self._full(ln, hn, p0, p0), bk_cls)
+        k = len(need)
+        E["bad"][need] |= b0[:k] | b0[k:] | b1[:k] | b1[k:] | b2
+        for key, v in (("s0h", mv_value(S, gS, r, n)), ("sd0h", mv_value(Sd, gSd, r, n))):
+            E[key][0][need], E[key][1][need] = v
+        for key, v in (("bSh", mv_pgrad(gS, HS, r, n)), ("bSdh", mv_pgrad(gSd, HSd, r, n))):
+            E[key][0][need], E[key][1][need] = v
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
     def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False) -> dict:
@@ -260,37 +301,43 @@ class SplitProver:
         ni, fi = idx[near[idx]], idx  # the far test on every box: it settles the near ones the hull test cannot
         if len(ni):
             Vee, Vpe = _comb(E["HSd_ee"], E["HS_ee"], a2), _comb(E["HSd_pe"], E["HS_pe"], a2)
-            F = _block(Vee, Vpe, CV, ni)
+            F = block_form(Vee, Vpe, CV, ni)
             ok_v = psd_scaled(*_neg(*F))
-            FS = _block(E["HS_ee"], E["HS_pe"], E["CS"], ni)
+            FS = block_form(E["HS_ee"], E["HS_pe"], E["CS"], ni)
             ok_s = psd_scaled(*FS, shift=k1_floor)
             near_ok[ni] = ok_v & ok_s
         if len(fi):
             a = _comb(E["sd0"], E["s0"], a2)
             b = _comb(E["bSd"], E["bS"], a2)
-            M = _one_p(a, b, CV, fi)
+            M = one_p_form(a, b, CV, fi)
             # S-procedure: V + tau (c - S) <= 0 for all p in P implies V <= 0 where S <= c (tau >= 0)
-            Mc = _neg(*_one_p((E["s0"][0] - self.level, E["s0"][1] - self.level), E["bS"], E["CS"], fi))
+            Mc = _neg(*one_p_form((E["s0"][0] - self.level, E["s0"][1] - self.level), E["bS"], E["CS"], fi))
             nv = np.linalg.norm(0.5 * (CV[0][fi] + CV[1][fi]), axis=(1, 2))
             ns = np.linalg.norm(0.5 * (E["CS"][0][fi] + E["CS"][1][fi]), axis=(1, 2))
             scale = np.where(np.isfinite(nv / ns) & (ns > 0), nv / np.where(ns > 0, ns, 1.0), 0.0)
-            tau = np.full(len(fi), np.nan)
-            for f in TAU_GRID:
-                t_ = f * scale
-                todo = np.isnan(tau)
-                if not np.any(todo):
-                    break
-                ok_t = psd_scaled(*_neg(M[0] + t_[:, None, None] * Mc[0], M[1] + t_[:, None, None] * Mc[1]))
-                tau = np.where(todo & ok_t, t_, tau)
-            E["tau"][fi] = tau
-            ok_v = ~np.isnan(tau)
+            tau = _tau_search(M, Mc, scale)
             P = E["P"][fi]
             lmax = eig_upper_interval(0.5 * CV[0][fi], 0.5 * CV[1][fi])
             scal = a[1][fi] + np.sum(_absmax(b[0][fi], b[1][fi]) * P, axis=1) + np.maximum(lmax, 0) * np.sum(P**2, 1)
-            ok_v = ok_v | (scal < 0)
+            ok_v = ~np.isnan(tau) | (scal < 0)
+            # the same S-procedure around p0 (`_shift`) where the forms around 0 fail
+            E["shifted"][fi] = False
+            sh = np.nonzero(~ok_v & np.isfinite(E["sd0h"][0][fi]) & ~E["bad"][fi])[0]
+            if len(sh):
+                g = fi[sh]
+                ah = _comb(E["sd0h"], E["s0h"], a2)
+                bh = _comb(E["bSdh"], E["bSh"], a2)
+                Mh = one_p_form(ah, bh, CV, g)
+                Mch = _neg(*one_p_form((E["s0h"][0] - self.level, E["s0h"][1] - self.level), E["bSh"], E["CS"], g))
+                tau_h = _tau_search(Mh, Mch, scale[sh])
+                okh = ~np.isnan(tau_h)
+                tau[sh] = np.where(okh, tau_h, tau[sh])
+                E["shifted"][g] = okh
+                ok_v[sh] |= okh
+            E["tau"][fi] = tau
             s0 = (E["s0"][0] - k1_floor * E["e2max"], E["s0"][1])
             CSk = (E["CS"][0] - 2 * k1_floor * np.eye(n), E["CS"][1] - 2 * k1_floor * np.eye(n))
-            MS = _one_p(s0, E["bS"], CSk, fi)
+            MS = one_p_form(s0, E["bS"], CSk, fi)
             ok_s = psd_scaled(*MS)
             far_ok[fi] = ok_v & ok_s
         ok = drop | near_ok | far_ok
@@ -315,18 +362,22 @@ class SplitProver:
         return _STree(lo, hi, np.zeros(len(lo), int), self.enclose(lo, hi, fj, fs), True)
 
     def split(self, tree: "_STree", levels: int = 1, deadline: float = np.inf) -> "_STree":
-        """Bisect every box of ``tree`` ``levels`` times, each along its widest coordinate (in units of ``h``).
+        """Bisect every box of ``tree`` ``levels`` times, along the coordinate of largest `split_score`.
 
         Only the ``2^levels`` children of each box are enclosed: an interpreter pass costs about the same
         for one box as for thousands, so fewer, wider rounds are cheaper.
         """
         lo2, hi2, d2 = tree.lo, tree.hi, tree.depth
         parent = np.arange(len(lo2))
+        smear = tree.E.get("smear")
         for _ in range(levels):
             w = (hi2 - lo2) / self.hq
             if np.any(np.max(w, axis=1) <= 0):
                 raise _Unsplittable()
-            dim = np.argmax(w, axis=1)
+            # the parent's smear, halved along each coordinate already bisected in this round
+            w0 = (tree.hi - tree.lo)[parent] / self.hq
+            sm = None if smear is None else smear[parent] * np.where(w0 > 0, w / np.where(w0 > 0, w0, 1.0), 0.0)
+            dim = np.argmax(split_score(w, sm), axis=1)
             K = len(lo2)
             mid = 0.5 * (lo2[np.arange(K), dim] + hi2[np.arange(K), dim])
             lo2, hi2 = np.vstack([lo2, lo2]), np.vstack([hi2, hi2])
@@ -415,10 +466,14 @@ class SplitProver:
         k2s: list = []
         with arb_precision(prec):
             A2, C = arb(2) * arb(float(alpha)), arb(float(level))
-            for s in range(0, K, chunk):
+            # dropped leaves in chunks of their own: they need S alone, a sixth of the cost of S and Sd in arb
+            drop = kinds == "drop"
+            chunks = [
+                g[s : s + chunk] for g in (np.nonzero(drop)[0], np.nonzero(~drop)[0]) for s in range(0, len(g), chunk)
+            ]
+            for idx in chunks:
                 if time.perf_counter() > deadline:
                     break
-                idx = np.arange(s, min(K, s + chunk))
                 res = self._confirm_chunk(tree, idx, kinds[idx], A2, C, k1_floor)
                 ok[idx] = res[0]
                 k1s += res[1]
@@ -434,6 +489,19 @@ class SplitProver:
 
     def _confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor):
         return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor)
+
+
+def _tau_search(M, Mc, scale):
+    """Per box, the first multiplier ``tau = f scale`` (``f`` in `TAU_GRID`) with ``-(M + tau Mc)`` proven PSD, or NaN."""
+    tau = np.full(len(scale), np.nan)
+    for f in TAU_GRID:
+        t_ = f * scale
+        todo = np.isnan(tau)
+        if not np.any(todo):
+            break
+        ok_t = psd_scaled(*_neg(M[0] + t_[:, None, None] * Mc[0], M[1] + t_[:, None, None] * Mc[1]))
+        tau = np.where(todo & ok_t, t_, tau)
+    return tau
 
 
 def _box_lower(s0_lo, babs, lam, h):
@@ -456,31 +524,6 @@ def _mask_free(M, free):
     keep = free[:, :, None] & free[:, None, :]
     eye = np.eye(free.shape[1])[None] * _mask_value(M[1], free)[:, None, None]
     return np.where(keep, M[0], eye), np.where(keep, M[1], eye)
-
-
-def _block(Vee, Vpe, Vpp, idx):
-    """Interval bounds of ``[[Vee/2, Vpe^T/2], [Vpe/2, Vpp/2]]`` for the boxes ``idx``."""
-    out = []
-    for k in range(2):
-        ee, pe, pp = Vee[k][idx], Vpe[k][idx], Vpp[k][idx]
-        top = np.concatenate([ee, np.swapaxes(pe, 1, 2)], axis=2)
-        bot = np.concatenate([pe, pp], axis=2)
-        out.append(0.5 * np.concatenate([top, bot], axis=1))
-    return out[0], out[1]
-
-
-def _one_p(a, b, Cpp, idx):
-    """Interval bounds of ``[[a, b^T/2], [b/2, Cpp/2]]`` for the boxes ``idx``."""
-    out = []
-    for k in range(2):
-        K = len(idx)
-        n = Cpp[k].shape[-1]
-        M = np.empty((K, n + 1, n + 1))
-        M[:, 0, 0] = a[k][idx]
-        M[:, 0, 1:] = M[:, 1:, 0] = 0.5 * b[k][idx]
-        M[:, 1:, 1:] = 0.5 * Cpp[k][idx]
-        out.append(M)
-    return out[0], out[1]
 
 
 class _STree:

@@ -9,6 +9,7 @@ positive pivots after an exact power-of-two scaling.
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -127,22 +128,42 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
     ehi = np.where(near[:, None], np.maximum(hi, 0.0), hi)
 
-    def ev(J, L, H):  # S's and Sd's outputs; on faces S's alone (Sd: None), as in the screen
+    # faces and dropped leaves need S alone: Sd, most of every program's cost in arb (J2: 6x), is not evaluated
+    s_only = faces or bool(np.all(kinds == "drop"))
+
+    def ev(
+        J, L, H, s_alone
+    ) -> tuple[list[Any], Any]:  # S's and Sd's outputs, or S's alone (Sd: None), as in the screen
         bk = ArbBackend(len(L))
-        outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if faces else None)
-        return (outs + [None]) if faces else outs, bk.invalid
+        outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if s_alone else None)
+        outs = [np.broadcast_to(o, (len(L),) + o.shape[1:]) for o in outs]  # an output constant in the box
+        return (outs + [None]) if s_alone else outs, bk.invalid
 
     Z2 = np.vstack([p_hat, p_hat])
-    (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
-    (gS, gSd), b1 = ev(pr.base.J1, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]))
-    if faces:  # no decrease test on faces: the Hessians on B x [-P, P] are not needed
-        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, Ulo])])
-        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, Uhi])])
+    (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]), s_only)
+    (gS, gSd), b1 = ev(pr.base.J1, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]), s_only)
+    # Hessians on the box (or, near 0, the hull with 0) at p_hat, on B x P0 (S's alone: the p bounds' A) and,
+    # for the decrease tests, on B x [-P, P]
+    (HS, _), b2 = ev(pr.base.J2, np.hstack([lo, Ulo]), np.hstack([hi, Uhi]), True)
+    if s_only:
+        (HSb, HSdb), b2b = ev(pr.base.J2, np.hstack([elo, p_hat]), np.hstack([ehi, p_hat]), True)
+        HS = np.concatenate([HSb, HS])
+        HSd = None
+        b2 = b2 | b2b
     else:
-        L2 = np.hstack([np.vstack([elo, lo, lo]), np.vstack([p_hat, Ulo, -P])])
-        H2 = np.hstack([np.vstack([ehi, hi, hi]), np.vstack([p_hat, Uhi, P])])
-    (HS, HSd), b2 = ev(pr.base.J2, L2, H2)
-    bad = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2.reshape(-1, K).any(axis=0)
+        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, -P])])
+        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, P])])
+        (HSb, HSdb), b2b = ev(pr.base.J2, L2, H2, False)
+        HS = np.concatenate([HSb[:K], HS, HSb[K:]])
+        HSd = np.concatenate([HSdb[:K], HSdb[:K], HSdb[K:]])  # rows K..2K (B x P0) of Sd are not used
+        b2 = b2 | b2b.reshape(-1, K).any(axis=0)
+    bad = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2
+    shifted = None
+    if not s_only:
+        sh = np.asarray(tree.E["shifted"][idx]) & (kinds == "far")
+        if np.any(sh):  # the far test's forms around p0 (`SplitProver._shift`), for the leaves proven with them
+            shifted, bad_h = _shifted_arb(pr, ev, lo, hi, m, tree.E["ph"][idx], sh)
+            bad = bad | bad_h
     ok = np.zeros(K, bool)
     k1s, k2s = [], []
     half = arb(0.5)
@@ -162,8 +183,10 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
         K=K,
         n=n,
         faces=faces,
+        s_only=s_only,
         half=half,
         tau=None if faces else tree.E.get("tau"),
+        shifted=shifted,
         idx=idx,
     )
     for t in range(K):
@@ -177,6 +200,27 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
             k1s.append(res[1])
             k2s.append(res[2])
     return ok, k1s, k2s
+
+
+def _shifted_arb(pr, ev, lo, hi, m, ph, sh):
+    """Arb rows ``(S, Sd, grad S, grad Sd, Hess S, Hess Sd)`` at ``p = p0`` for the leaves ``sh`` (None elsewhere)."""
+    k = np.nonzero(sh)[0]
+    p0 = ph[k]
+    Z = np.vstack([p0, p0])
+    L, H = np.hstack([np.vstack([lo[k], m[k]]), Z]), np.hstack([np.vstack([hi[k], m[k]]), Z])
+    (S, Sd), b0 = ev(pr.base.J0, L, H, False)
+    (gS, gSd), b1 = ev(pr.base.J1, L, H, False)
+    (HS, HSd), b2 = ev(pr.base.J2, np.hstack([lo[k], p0]), np.hstack([hi[k], p0]), False)
+    K, nk = len(lo), len(k)
+    out: list = [None] * K
+    bad = np.zeros(K, bool)
+    bad[k] = b0[:nk] | b0[nk:] | b1[:nk] | b1[nk:] | b2
+    for j, t in enumerate(k):
+        rows = [j, nk + j]
+        out[t] = SimpleNamespace(
+            S=S[rows], Sd=Sd[rows], gS=gS[rows], gSd=gSd[rows], HS=HS[j : j + 1], HSd=HSd[j : j + 1]
+        )
+    return out, bad
 
 
 def _leaf(D, t, kind, A2, C, k1_floor):
@@ -215,8 +259,8 @@ def _leaf(D, t, kind, A2, C, k1_floor):
         return out
 
     s0, bS = val(S, gS), pg(gS, HS)
-    sd0, bSd = (None, []) if faces else (val(Sd, gSd), pg(gSd, HSd))  # faces: S alone, no Sd
-    if s0 is None or (sd0 is None and not faces) or any(x is None for x in [*bS, *bSd]):
+    sd0, bSd = (None, []) if D.s_only else (val(Sd, gSd), pg(gSd, HSd))  # faces and drops: S alone, no Sd
+    if s0 is None or (sd0 is None and not D.s_only) or any(x is None for x in [*bS, *bSd]):
         return None
     babs = [arb(abs(x).upper()) for x in bS]
     beta2 = sum((x * x for x in babs), arb(0))
@@ -241,6 +285,7 @@ def _leaf(D, t, kind, A2, C, k1_floor):
     radic = arb(2) * (C - s0) + beta2 / arb(lamA)
     if kind == "drop" or faces:
         return (bool(_box_lower_arb(s0, babs, arb(lamA), hp[t]) > C), None, None)
+    assert not D.s_only  # a decrease test: Sd was evaluated
     if not (radic.upper() >= 0):  # the p bound's ellipsoid is empty: no point of {S <= c} over B
         return (bool(radic < 0), None, None)
     Ainv = arb_mat([[float(Af[i, j]) for j in range(n)] for i in range(n)]).inv()
@@ -257,7 +302,22 @@ def _leaf(D, t, kind, A2, C, k1_floor):
     if kind == "near":
         return _near_leaf(D, t, CS, CV, A2, k1_floor)
     assert sd0 is not None  # not a face: evaluated and checked above
-    return _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor)
+    around = None
+    if D.shifted is not None and D.shifted[t] is not None:  # forms around p0: rows 0 (box) and 1 (midpoint)
+        X = D.shifted[t]
+        Rr = [arb(0, float(x)) for x in r[t]]
+        vals = []
+        for v, g, Hm in ((X.S, X.gS, X.HS), (X.Sd, X.gSd, X.HSd)):
+            mv = v[1] + sum((g[0, j] * Rr[j] for j in range(n)), arb(0))
+            grads = [
+                _meet(g[0, n + i], g[1, n + i] + sum((Hm[0, n + i, j] * Rr[j] for j in range(n)), arb(0)))
+                for i in range(n)
+            ]
+            vals.append((_meet(v[0], mv), grads))
+        if any(x is None for x in (vals[0][0], vals[1][0], *vals[0][1], *vals[1][1])):
+            return None
+        around = (vals[0][0], vals[1][0], vals[0][1], vals[1][1])
+    return _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor, around)
 
 
 def _near_leaf(D, t, CS, CV, A2, k1_floor):
@@ -278,19 +338,24 @@ def _near_leaf(D, t, CS, CV, A2, k1_floor):
     return (True, max(s1, float(k1_floor)) if s1 is not None else float(k1_floor), -s2)
 
 
-def _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor):
-    """The far test ((1, p) form with the S-procedure, or the scalar bound) and the envelope, in arb."""
+def _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor, around=None):
+    """The far test ((1, p) form with the S-procedure, or the scalar bound) and the envelope, in arb.
+
+    ``around``: ``(S, Sd, grad_p S, grad_p Sd)`` at ``p0`` (the screen's shifted forms), for the S-procedure in
+    ``u = p - p0``; the envelope keeps the forms around ``p = 0``.
+    """
     from flint import arb
 
     lo, hi, P, n, half = D.lo, D.hi, D.P, D.n, D.half
-    a = sd0 + A2 * s0
-    bV = [bSd[i] + A2 * bS[i] for i in range(n)]
+    s0v, sd0v, bSv, bSdv = (s0, sd0, bS, bSd) if around is None else around
+    a = sd0v + A2 * s0v
+    bV = [bSdv[i] + A2 * bSv[i] for i in range(n)]
     tau = float(D.tau[D.idx[t]]) if D.tau is not None else float("nan")
     far_v = False
     if np.isfinite(tau):  # the screen's multiplier (exact float >= 0)
-        Mv = _one_p_arb(a, bV, CV, half) - arb(tau) * _one_p_arb(s0 - C, bS, CS, half)
+        Mv = _one_p_arb(a, bV, CV, half) - arb(tau) * _one_p_arb(s0v - C, bSv, CS, half)
         far_v = psd_scaled_arb(-Mv)
-    if not far_v:
+    if not far_v and around is None:
         nu = _prove_lower(-(half * CV))
         if nu is not None:
             lmax = max(-nu, 0.0)

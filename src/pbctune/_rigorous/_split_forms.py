@@ -1,0 +1,77 @@
+"""Forms of the q-split prover (`pbctune._rigorous._split`), float bounds: the mean-value enclosures of a
+value and of its p-gradient on a box, the quadratic forms' matrices, and the bisection's choice of coordinate."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["WIDTH_WEIGHT", "block_form", "mv_pgrad", "mv_value", "one_p_form", "split_score"]
+
+
+def _absmax(lo, hi):
+    return np.maximum(np.abs(lo), np.abs(hi))
+
+
+def _intersect(a, b):
+    return np.maximum(a[0], b[0]), np.minimum(a[1], b[1])
+
+
+#: weight of the width (in units of ``h``) against the smear in the choice of the coordinate to bisect
+WIDTH_WEIGHT = 0.05
+
+
+def split_score(w, smear):
+    """Per coordinate: the smear (``|d/de_j| r_j`` of the value forms, each scaled to its maximum) plus
+    `WIDTH_WEIGHT` times the relative width; the widest coordinate alone where the smear is not finite.
+
+    Bisecting where the mean-value forms lose most splits ill-conditioned valleys (a stiff direction
+    next to a flat one) across the stiff direction first, instead of cutting square boxes.
+    """
+    wn = w / np.maximum(np.max(w, axis=1, keepdims=True), 1e-300)
+    if smear is None:
+        return wn
+    sm = np.where(np.isfinite(smear), smear, 0.0)
+    sm = sm / np.maximum(np.max(sm, axis=1, keepdims=True), 1e-300)
+    ok = np.all(np.isfinite(smear), axis=1, keepdims=True) & (w > 0)
+    return np.where(ok, sm + WIDTH_WEIGHT * wn, wn) * (w > 0)
+
+
+def mv_value(v, g, r, n):
+    """Rows ``[box; midpoint]`` of a value and its gradient: the natural form meets the mean-value form."""
+    K = len(r)
+    nat = (v[0][:K], v[1][:K])
+    dv = np.sum(_absmax(g[0][:K, :n], g[1][:K, :n]) * r, axis=1)
+    return _intersect(nat, (v[0][K:] - dv, v[1][K:] + dv))
+
+
+def mv_pgrad(g, H, r, n):
+    """``grad_p`` on rows ``[box; midpoint]`` of ``g``, with the box's Hessian ``H``: natural meets mean-value."""
+    K = len(r)
+    nat = (g[0][:K, n:], g[1][:K, n:])
+    dv = np.einsum("kij,kj->ki", _absmax(H[0][:, n:, :n], H[1][:, n:, :n]), r)
+    return _intersect(nat, (g[0][K:, n:] - dv, g[1][K:, n:] + dv))
+
+
+def block_form(Vee, Vpe, Vpp, idx):
+    """Interval bounds of ``[[Vee/2, Vpe^T/2], [Vpe/2, Vpp/2]]`` for the boxes ``idx``."""
+    out = []
+    for k in range(2):
+        ee, pe, pp = Vee[k][idx], Vpe[k][idx], Vpp[k][idx]
+        top = np.concatenate([ee, np.swapaxes(pe, 1, 2)], axis=2)
+        bot = np.concatenate([pe, pp], axis=2)
+        out.append(0.5 * np.concatenate([top, bot], axis=1))
+    return out[0], out[1]
+
+
+def one_p_form(a, b, Cpp, idx):
+    """Interval bounds of ``[[a, b^T/2], [b/2, Cpp/2]]`` for the boxes ``idx``."""
+    out = []
+    for k in range(2):
+        K = len(idx)
+        n = Cpp[k].shape[-1]
+        M = np.empty((K, n + 1, n + 1))
+        M[:, 0, 0] = a[k][idx]
+        M[:, 0, 1:] = M[:, 1:, 0] = 0.5 * b[k][idx]
+        M[:, 1:, 1:] = 0.5 * Cpp[k][idx]
+        out.append(M)
+    return out[0], out[1]
