@@ -142,14 +142,13 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     Z2 = np.vstack([p_hat, p_hat])
     (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]), s_only)
     (gS, gSd), b1 = ev(pr.base.J1, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]), s_only)
-    # Hessians on the box (or, near 0, the hull with 0) at p_hat, on B x P0 (S's alone: the p bounds' A) and,
-    # for the decrease tests, on B x [-P, P]
+    # Hessians on B x P0 (S's alone: the p bounds' A), on the box (or, near 0, the hull with 0) at p_hat and,
+    # for the decrease tests, on B x [-P, P]. Faces and drops take the box's at p_hat from B x P0 too (a superset:
+    # no near leaf is S alone): one row of J2 a leaf instead of two, and on PERA S1's faces the same leaves pass.
     (HS, _), b2 = ev(pr.base.J2, np.hstack([lo, Ulo]), np.hstack([hi, Uhi]), True)
     if s_only:
-        (HSb, HSdb), b2b = ev(pr.base.J2, np.hstack([elo, p_hat]), np.hstack([ehi, p_hat]), True)
-        HS = np.concatenate([HSb, HS])
+        HS = np.concatenate([HS, HS])
         HSd = None
-        b2 = b2 | b2b
     else:
         L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, -P])])
         H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, P])])
