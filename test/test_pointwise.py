@@ -68,3 +68,19 @@ def test_pointwise_rates_match_lyapunov_definitions():
     np.testing.assert_allclose(r3, rate, rtol=1e-12)
     with pytest.raises(ValueError, match="coordinates"):
         pb.pointwise_rates(cl, X, eps, coordinates="polar")
+
+
+def test_pointwise_on_threads_equals_one_thread_and_reports_progress_in_order(monkeypatch):
+    """Chunks after the first run on one thread per core: the same numbers, bit for bit, as on one thread."""
+    import pbctune._certify._pointwise as pw
+    from conftest import pera_loop, random_states
+
+    cl = pera_loop("S1")
+    X = random_states(cl, k=1000, radius=0.3, seed=4)
+    seen = []
+    lam, rate = pb.pointwise_rates(cl, X, 1e-3, chunk=128, progress=lambda d, t: seen.append((d, t)))
+    assert pw._workers(7) >= 1 and pw._workers(1) == 1
+    monkeypatch.setattr(pw, "_workers", lambda n: 1)
+    lam1, rate1 = pb.pointwise_rates(cl, X, 1e-3, chunk=128)
+    assert np.array_equal(lam, lam1) and np.array_equal(rate, rate1)
+    assert [d for d, _ in seen] == [0, *range(128, 1000, 128), 1000] and all(t == 1000 for _, t in seen)

@@ -8,6 +8,9 @@ gains: the gains are array leaves of the pytree, not constants baked in).
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,11 +34,23 @@ def _vmapped(fn, obj, X, extra):
     return jax.vmap(lambda x: fn(obj, x, extra))(X)
 
 
+def _workers(n_chunks: int) -> int:
+    """Threads for `pointwise`: the cores this process may use, at most one a chunk."""
+    try:
+        ncpu = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        ncpu = os.cpu_count() or 1
+    return max(1, min(ncpu, n_chunks))
+
+
 def pointwise(fn, obj, X, extra=None, *, chunk=_CHUNK, progress=None):
     """Evaluate ``fn(obj, x, extra)`` over the rows of ``X`` in padded chunks.
 
     One compiled program per (``fn``, structure of ``obj``, chunk size): the
-    last chunk is padded rather than compiled anew.
+    last chunk is padded rather than compiled anew. The first chunk runs alone
+    (it compiles); the others run on one thread per core: each execution of the
+    program is single-threaded on a CPU, and the results, point by point, do not
+    depend on the thread (measured on PERA S1, 2 cores: 0.73 -> 1.28 M points/s).
 
     Returns numpy arrays with the structure of ``fn``'s output.
     """
@@ -43,15 +58,26 @@ def pointwise(fn, obj, X, extra=None, *, chunk=_CHUNK, progress=None):
     k = len(X)
     if k == 0:
         raise InputError("X holds no points to evaluate; give an array of shape (k, 2n) with k >= 1.")
-    outs = []
     if progress is not None:
         progress(0, k)  # starts the clock (the first chunk includes the compilation)
-    for start, xb, keep in chunks(X, chunk):
+
+    def run(item):
+        start, xb, keep = item
         ob = _vmapped(fn, obj, jnp.asarray(xb), extra)
-        outs.append(jax.tree_util.tree_map(lambda a, keep=keep: np.asarray(a)[:keep], ob))
-        if progress is not None:
-            progress(min(start + chunk, k), k)
-    return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *outs)
+        return start, jax.tree_util.tree_map(lambda a, keep=keep: np.asarray(a)[:keep], ob)
+
+    items = chunks(X, chunk)
+    outs = [run(next(items))]
+    if progress is not None:
+        progress(min(chunk, k), k)
+    n_rest = -(-k // chunk) - 1
+    if n_rest:
+        with ThreadPoolExecutor(_workers(n_rest)) as pool:
+            for start, ob in pool.map(run, items):  # in order
+                outs.append((start, ob))
+                if progress is not None:
+                    progress(min(start + chunk, k), k)
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=0), *(o for _, o in outs))
 
 
 def _phi(fam):
