@@ -199,12 +199,10 @@ class SplitProver:
 
         E["s0"], E["bS"] = value(S, gS), pgrad(gS, HS)
         # the bisection's choice (`split`): how much each e coordinate adds to the mean-value forms' width
-        E["smear"] = _absmax(*sl(gS, box, slice(0, n))) * r
+        E["smear"] = _row_scaled(_absmax(*sl(gS, box, slice(0, n))) * r)
         if not faces:
             E["sd0"], E["bSd"] = value(Sd, gSd), pgrad(gSd, HSd)
-            E["smear"] = E["smear"] / np.maximum(np.max(E["smear"], axis=1, keepdims=True), 1e-300) + _absmax(
-                *sl(gSd, box, slice(0, n))
-            ) * r / np.maximum(np.max(_absmax(*sl(gSd, box, slice(0, n))) * r, axis=1, keepdims=True), 1e-300)
+            E["smear"] = E["smear"] + _row_scaled(_absmax(*sl(gSd, box, slice(0, n))) * r)
         # the near test's blocks, on the hull (NaN where not near; none on faces)
         for key, Hm in () if faces else (("HS", HS), ("HSd", HSd)):
             for part, ix in (("_ee", (slice(0, n), slice(0, n))), ("_pe", (slice(n, 2 * n), slice(0, n)))):
@@ -257,6 +255,7 @@ class SplitProver:
         n, K = self.n, len(lo)
         ph = np.zeros((K, n))
         E["ph"] = ph
+        E["bad_h"] = np.ones(K, bool)  # no valid shifted forms (the box's own forms stay usable)
         for key in ("s0h", "sd0h"):
             E[key] = (np.full(K, np.nan), np.full(K, np.nan))
         for key in ("bSh", "bSdh"):
@@ -265,6 +264,8 @@ class SplitProver:
             return
         Hm = 0.5 * (E["CSd"][0][need] + E["CSd"][1][need])
         bm = 0.5 * (E["bSd"][0][need] + E["bSd"][1][need])
+        fin = np.all(np.isfinite(Hm), axis=(1, 2)) & np.all(np.isfinite(bm), axis=1)
+        Hm, bm = np.where(fin[:, None, None], Hm, -np.eye(n)), np.where(fin[:, None], bm, 0.0)
         w, U = np.linalg.eigh(0.5 * (Hm + np.swapaxes(Hm, 1, 2)))
         neg = w < -1e-12 * np.max(np.abs(w), axis=1, keepdims=True)
         inv = np.where(neg, 1.0 / np.where(neg, w, -1.0), 0.0)  # the concave directions only
@@ -279,7 +280,7 @@ class SplitProver:
         (gS, gSd), b1 = self._eval(self.base.J1, L, H, bk_cls)
         (HS, HSd), b2 = self._eval(self.base.J2, *self._full(ln, hn, p0, p0), bk_cls)
         k = len(need)
-        E["bad"][need] |= b0[:k] | b0[k:] | b1[:k] | b1[k:] | b2
+        E["bad_h"][need] = b0[:k] | b0[k:] | b1[:k] | b1[k:] | b2 | ~fin
         for key, v in (("s0h", mv_value(S, gS, r, n)), ("sd0h", mv_value(Sd, gSd, r, n))):
             E[key][0][need], E[key][1][need] = v
         for key, v in (("bSh", mv_pgrad(gS, HS, r, n)), ("bSdh", mv_pgrad(gSd, HSd, r, n))):
@@ -322,7 +323,7 @@ class SplitProver:
             ok_v = ~np.isnan(tau) | (scal < 0)
             # the same S-procedure around p0 (`_shift`) where the forms around 0 fail
             E["shifted"][fi] = False
-            sh = np.nonzero(~ok_v & np.isfinite(E["sd0h"][0][fi]) & ~E["bad"][fi])[0]
+            sh = np.nonzero(~ok_v & np.isfinite(E["sd0h"][0][fi]) & ~E["bad_h"][fi])[0]
             if len(sh):
                 g = fi[sh]
                 ah = _comb(E["sd0h"], E["s0h"], a2)
@@ -489,6 +490,11 @@ class SplitProver:
 
     def _confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor):
         return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor)
+
+
+def _row_scaled(x):
+    """Each row of ``x >= 0`` divided by its maximum (rows of zeros stay zero)."""
+    return x / np.maximum(np.max(x, axis=1, keepdims=True), 1e-300)
 
 
 def _tau_search(M, Mc, scale):

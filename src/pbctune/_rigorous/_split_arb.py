@@ -131,9 +131,8 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     # faces and dropped leaves need S alone: Sd, most of every program's cost in arb (J2: 6x), is not evaluated
     s_only = faces or bool(np.all(kinds == "drop"))
 
-    def ev(
-        J, L, H, s_alone
-    ) -> tuple[list[Any], Any]:  # S's and Sd's outputs, or S's alone (Sd: None), as in the screen
+    # S's and Sd's outputs, or S's alone (Sd: None), as in the screen
+    def ev(J, L, H, s_alone) -> tuple[list[Any], Any]:
         bk = ArbBackend(len(L))
         outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if s_alone else None)
         outs = [np.broadcast_to(o, (len(L),) + o.shape[1:]) for o in outs]  # an output constant in the box
