@@ -257,3 +257,30 @@ def test_whitened_psd_test_proves_what_jacobi_cannot_and_nothing_false():
         assert not psd_scaled_arb(to_arb(lo - shift * np.eye(3), hi - shift * np.eye(3)))
         assert not psd_scaled((lo - shift * np.eye(3))[None], (hi - shift * np.eye(3))[None])[0]
     assert gained >= 10, gained  # the whitening proves sets the Jacobi radius test fails on
+
+
+def test_arb_even_powers_and_abs_of_balls_about_zero_are_hulls():
+    """Ball arithmetic's ``x * x`` of ``[m +- r]`` with ``r > |m|`` reaches below 0; the backend's square, even
+    powers and ``abs`` are the hull of the values at the ends instead, and still enclose every sampled value."""
+    from flint import arb
+
+    from pbctune._rigorous._arb import ArbBackend
+
+    rng = np.random.default_rng(8)
+    mids, rads = rng.uniform(-1, 1, 200), rng.uniform(0, 1.5, 200)
+    bk = ArbBackend(200)
+    a = np.array([arb(float(m), float(r)) for m, r in zip(mids, rads)], dtype=object)
+    for name, out, f, even in (
+        ("square", bk.sqr(a), np.square, True),
+        ("pow3", bk.integer_pow(a, 3), lambda x: x**3, False),
+        ("pow4", bk.integer_pow(a, 4), lambda x: x**4, True),
+        ("abs", bk.abs(a), np.abs, True),
+    ):
+        lo, hi = (np.array([float(getattr(x, e)().mid()) for x in out]) for e in ("lower", "upper"))
+        x = mids[:, None] + rads[:, None] * np.linspace(-1, 1, 41)[None]
+        v = f(x)
+        assert np.all(lo[:, None] <= v + 1e-12) and np.all(v <= hi[:, None] + 1e-12), name
+        if even:  # the plain ball product's lower end is -(2 |m| r + r^2) + m^2 < 0 for r > |m| (sqrt 2 - 1)
+            assert np.all(lo >= -1e-8 * hi), (name, lo.min())  # arb stores radii to 30 bits
+    naive = np.array([float((x * x).lower().mid()) for x in a])
+    assert naive.min() < -0.1  # the ball product alone would not do

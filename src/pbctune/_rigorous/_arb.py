@@ -321,7 +321,28 @@ class ArbBackend(_ObjectBackend):
         return x.asinh()
 
     def _abs(self, x):
+        # a ball about 0 has |x| in [0, mag]: the ball of that hull, not |mid| +- rad (whose lower end is < 0)
+        if x.is_finite() and x.contains(0):
+            return self._arb(0).union(x.abs_upper())
         return abs(x)
+
+    def _pow_tight(self, x, k: int):
+        """``x^k`` (``k >= 2``) as the hull of its values at the ends (at ``|x|``'s ends for even ``k``): the
+        ball product ``x * x`` of a ball about 0 has a negative lower end, the power's hull does not."""
+        if not x.is_finite():
+            return x**k
+        if k % 2 == 0:
+            return (x.abs_lower() ** k).union(x.abs_upper() ** k)
+        return (x.lower() ** k).union(x.upper() ** k)
+
+    def sqr(self, a):
+        return self._vec(lambda x: self._pow_tight(x, 2), a)
+
+    def integer_pow(self, a, k: int):
+        k = int(k)
+        if k >= 2:
+            return self._vec(lambda x: self._pow_tight(x, k), a)
+        return super().integer_pow(a, k)
 
 
 class MpmathIVBackend(_ObjectBackend):
