@@ -66,7 +66,7 @@ NEAR_REACH = 0.25
 TAU_GRID = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 
 #: relative room left between the screen's p bounds and the bound arb must prove below them
-P_ROOM = 1e-2
+P_ROOM = 1e-4
 
 
 def _bounds(bk, v):
