@@ -162,6 +162,16 @@ def test_soundness_fixed_examples(k):
     assert cert.falsifier["sharp"]["rate_searches"] > 0
 
 
+def test_soundness_regression_basin_the_samples_miss():
+    """Found by the slow job: with 512 design samples the optimized certificate claimed 0.319508 1/s, and a
+    state at 0.6 of its level decays at 0.319174. The falsifier's uniform starts find that basin (and a
+    deeper one); the dense search inside `_check` attacks what is left."""
+    cert = _check(2, 1099128568, True, True, N_STRUCTURES)
+    assert cert is not None
+    info = cert.falsifier["optimized"]
+    assert info["rate_lowered"] and cert.optimized.rate < 0.319174 < info["claimed_rate"]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["full", "split"])
 def test_proof_fixed_example_slow(method):

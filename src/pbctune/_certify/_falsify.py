@@ -7,8 +7,9 @@ A sampled certificate claims, for ``S`` (its ``eps`` or ``theta``), a level ``c`
 * ``k1 <= S / ||x - x*||^2 <= k2`` there.
 
 Samples only find candidates. `falsify_certificates` attacks each claim with
-local optimizers started from the worst samples and from points on the level
-set's boundary (radial bisection of ``S = c`` along quasi-random directions):
+local optimizers started from the worst samples, from points on the level
+set's boundary (radial bisection of ``S = c`` along quasi-random directions) and
+from the worst of `FRESH_POINTS` uniform states of the region at several scales:
 
 * per face of a `Box` (every ``z_j = +-h_j``), L-BFGS-B minimizes ``S`` on the face
   (a `Ball`: BFGS on the sphere); the level is lowered below the smallest value found;
@@ -260,6 +261,28 @@ def _to_state(fn, region, z):
     return np.asarray(cf.from_canonical(jnp.asarray(z))).tolist()
 
 
+#: Uniform states of the region added to the rate attack's starting pool, at the scales of `FRESH_SCALES`
+FRESH_POINTS = 16384
+FRESH_SCALES = (1.0, 0.6, 0.3, 0.1)
+
+
+def _fresh_points(region, n, rng, count=FRESH_POINTS):
+    """Uniform states of the region, each shrunk by a scale drawn from `FRESH_SCALES`.
+
+    The design and verification samples can miss the basin of the slowest state. The slow soundness job
+    found one such basin: a random 2-DoF loop sampled with 512 points, whose optimized certificate claimed
+    0.319508 while a state at 0.6 of its level decays at 0.319174. These points cost one batched
+    evaluation, and the local searches start from the worst of the whole pool.
+    """
+    d = 2 * n
+    if isinstance(region, Box):
+        U = rng.uniform(-1.0, 1.0, (count, d)) * _half(region, n)
+    else:
+        G = rng.normal(size=(count, d))
+        U = region.radius * G / np.linalg.norm(G, axis=1, keepdims=True) * rng.uniform(size=(count, 1)) ** (1 / d)
+    return U * rng.choice(FRESH_SCALES, size=(count, 1))
+
+
 def _region_points(cf, region, sample_sets):
     """The sample sets' points in region coordinates, and which are on the boundary."""
     Z, onb = [], []
@@ -344,7 +367,7 @@ def _falsify_one(k, rc, fams, region, n, Z, onb, local_hessians, seed, per) -> d
     info["level_lowered"] = bool(new_level < rc.level)
     rc.level = new_level
     # (2) the rate on {S <= c}
-    pool = np.vstack([Z[~onb], _level_boundary_points(fn, region, n, rc.level, rng)])
+    pool = np.vstack([Z[~onb], _level_boundary_points(fn, region, n, rc.level, rng), _fresh_points(region, n, rng)])
     pool_values = fn.batch(pool)
     vmin, vz, rr = _attack_rate(fn, region, n, rc.level, rc.rate, pool, pool_values, rng, deadline + per)
     info["rate_searches"] = int(rr)
