@@ -37,7 +37,7 @@ def test_split_claim_proven_survives_dense_grid_and_mpmath(pend):
     pr = sess.pr
     assert isinstance(pr, SplitProver)
     E = pr.enclose(lo, hi, bk_cls=MpmathIVBackend, P=pr.enclose(lo, hi)["P"])
-    sc = pr.screen(E, alpha, sess.k1_floor)
+    sc = pr.screen(E, alpha, sess.k1_floor, bk_cls=MpmathIVBackend)
     assert np.all(sc["ok"]), (kinds[~sc["ok"]], lo[~sc["ok"]])
 
 
@@ -174,6 +174,7 @@ def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_canno
     )
     lo, hi = c - 2e-3 * pr.hq, c + 2e-3 * pr.hq
     E = pr.enclose(lo, hi)
+    pr.shift(E, np.arange(len(lo)))  # every box here (the screen encloses them only where it needs them)
     k_sh = np.nonzero(np.isfinite(E["sd0h"][0]))[0]
     assert len(k_sh) >= 5 and np.any(np.abs(E["ph"][k_sh]) > 0)
     for k in k_sh:

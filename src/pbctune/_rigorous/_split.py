@@ -240,11 +240,20 @@ class SplitProver:
                 dst[0][need], dst[1][need] = src[0][:, n:, n:], src[1][:, n:, n:]
             E["bad"][need] |= badp
         E["CS"], E["CSd"] = CS, CSd
-        self._shift(E, lo, hi, need, bk_cls)
+        # the far test's forms around p0 (`shift`): computed by the screen for the boxes that need them
+        E["lo"], E["hi"] = lo, hi
+        E["ph"] = np.zeros((K, n))
+        E["bad_h"] = np.ones(K, bool)  # no valid shifted forms (yet); the box's own forms stay usable
+        for key in ("s0h", "sd0h"):
+            E[key] = (np.full(K, np.nan), np.full(K, np.nan))
+        for key in ("bSh", "bSdh"):
+            E[key] = (np.full((K, n), np.nan), np.full((K, n), np.nan))
+        E["h_done"] = np.zeros(K, bool)
         return E
 
-    def _shift(self, E, lo, hi, need, bk_cls):
-        """The far test's forms around ``p0`` instead of ``p = 0``: ``E["ph"]``, ``E["s0h"]``, ``E["bSh"]``, ...
+    def shift(self, E, idx, bk_cls=IntervalBackend):
+        """The far test's forms around ``p0`` instead of ``p = 0`` for the boxes ``idx`` (in place, once each):
+        ``E["ph"]``, ``E["s0h"]``, ``E["bSh"]``, ``E["sd0h"]``, ``E["bSdh"]``, ``E["bad_h"]``.
 
         ``p0`` is the maximizer of the midpoint model of ``Sd`` in ``p`` (clipped to ``[-P, P]``). Where ``Sd``
         is strongly concave in ``p`` and ``grad_p Sd`` varies fast with ``e``, the value and gradient at
@@ -252,14 +261,9 @@ class SplitProver:
         large term, cannot show it; around ``p0`` the gradient is small and the value is the maximum's.
         Any ``p0`` in ``[-P, P]`` is sound: the expansion holds on the segment to every ``p`` there.
         """
-        n, K = self.n, len(lo)
-        ph = np.zeros((K, n))
-        E["ph"] = ph
-        E["bad_h"] = np.ones(K, bool)  # no valid shifted forms (the box's own forms stay usable)
-        for key in ("s0h", "sd0h"):
-            E[key] = (np.full(K, np.nan), np.full(K, np.nan))
-        for key in ("bSh", "bSdh"):
-            E[key] = (np.full((K, n), np.nan), np.full((K, n), np.nan))
+        n = self.n
+        need = np.asarray(idx)[~E["h_done"][idx] & ~E["drop"][idx] & ~E["bad"][idx]]
+        E["h_done"][idx] = True
         if not len(need):
             return
         Hm = 0.5 * (E["CSd"][0][need] + E["CSd"][1][need])
@@ -272,8 +276,8 @@ class SplitProver:
         p0 = -np.einsum("kij,kj,klj,kl->ki", U, inv, U, bm)
         P = E["P"][need]
         p0 = np.clip(np.where(np.isfinite(p0), p0, 0.0), -P, P)
-        ph[need] = p0
-        ln, hn = lo[need], hi[need]
+        E["ph"][need] = p0
+        ln, hn = E["lo"][need], E["hi"][need]
         m, r = E["m"][need], E["r"][need]
         L, H = self._full(np.vstack([ln, m]), np.vstack([hn, m]), np.vstack([p0, p0]), np.vstack([p0, p0]))
         (S, Sd), b0 = self._eval(self.base.J0, L, H, bk_cls)
@@ -287,8 +291,12 @@ class SplitProver:
             E[key][0][need], E[key][1][need] = v
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
-    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False) -> dict:
-        """Which boxes each test settles; ``kinds`` per box in {"drop", "near", "far", ""} (the last: failed)."""
+    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=IntervalBackend) -> dict:
+        """Which boxes each test settles; ``kinds`` per box in {"drop", "near", "far", ""} (the last: failed).
+
+        The forms around ``p0`` (`shift`) are enclosed here, with ``bk_cls``, for the boxes whose far test
+        fails around ``p = 0``: most boxes never need them (a third of `enclose`'s cost on PERA S1).
+        """
         K, n = len(E["m"]), self.n
         a2 = 2.0 * alpha
         drop = E["drop"]
@@ -323,6 +331,7 @@ class SplitProver:
             ok_v = ~np.isnan(tau) | (scal < 0)
             # the same S-procedure around p0 (`_shift`) where the forms around 0 fail
             E["shifted"][fi] = False
+            self.shift(E, fi[~ok_v], bk_cls)
             sh = np.nonzero(~ok_v & np.isfinite(E["sd0h"][0][fi]) & ~E["bad_h"][fi])[0]
             if len(sh):
                 g = fi[sh]
