@@ -35,6 +35,7 @@ from ._arb import ArbBackend, arb_precision
 from ._interval import Interval, IntervalBackend
 from ._jaxpr import evaluate, make_closed_jaxpr
 from ._psd import eig_lower_arb, eig_lower_interval
+from ._subprogram import sub_program
 
 __all__ = ["BoxProver", "BnbResult"]
 
@@ -78,19 +79,40 @@ class BoxProver:
     def __init__(self, S: Callable, Sd: Callable, theta, half_widths, *, near_factor: float = 1.0):
         import jax
         import jax.numpy as jnp
+        from jax.extend.core import jaxpr_as_fun
 
         self.theta = np.asarray(theta, dtype=np.float64).reshape(-1)
         self.h = np.asarray(half_widths, dtype=np.float64)
         self.d = d = len(self.h)
         self.near_factor = float(near_factor)
         self.splits_per_level = 2  # bisections of each failing box per level of the tree
+        self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
         z0, th0 = jnp.zeros(d), jnp.asarray(self.theta)
-        f0 = lambda z, th: (S(z, th), Sd(z, th))  # noqa: E731
-        f1 = lambda z, th: (jax.grad(S)(z, th), jax.grad(Sd)(z, th))  # noqa: E731
-        f2 = lambda z, th: (jax.hessian(S)(z, th), jax.hessian(Sd)(z, th))  # noqa: E731
-        self.J0, self.J1, self.J2 = (make_closed_jaxpr(f, z0, th0) for f in (f0, f1, f2))
-        self._point = jax.jit(jax.vmap(f0, in_axes=(0, None)))
-        self.hess0 = [np.asarray(a) for a in jax.jit(f2)(z0, th0)]
+
+        def derivatives(z, th):  # values, gradients and Hessians of S and Sd, traced together
+            out = []
+            for f in (S, Sd):
+
+                def vg(z, f=f):
+                    v, g = jax.value_and_grad(f)(z, th)
+                    return g, (v, g)
+
+                H, (v, g) = jax.jacfwd(vg, has_aux=True)(z)
+                out.append((v, g, H))
+            (vS, gS, HS), (vSd, gSd, HSd) = out
+            return vS, vSd, gS, gSd, HS, HSd
+
+        # one trace (the value and gradient passes are shared with the Hessian's), then its three parts: measured
+        # on PERA S1, 2.6 s against 4.0 s for three traces, and programs a fifth smaller (Hessians 3,032 against
+        # 3,739 equations)
+        J = make_closed_jaxpr(derivatives, z0, th0)
+        self.J0, self.J1, self.J2 = (sub_program(J, outs) for outs in ((0, 1), (2, 3), (4, 5)))
+        self._point = jax.jit(jax.vmap(jaxpr_as_fun(self.J0), in_axes=(0, None)))
+        bk = IntervalBackend(1)  # the Hessians at x* by the interpreter (a compilation costs seconds)
+        z0n = np.zeros((1, d))
+        self.hess0 = [
+            np.asarray(a.mid)[0] for a in evaluate(self.J2, bk, [bk.from_bounds(z0n, z0n), bk.exact(self.theta)])
+        ]
 
     def point(self, Z, theta):
         """Float ``(S, Sd)`` at the rows of ``Z`` (jitted; padded to powers of two to reuse compilations)."""
@@ -383,6 +405,7 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
             w = witness_fn(fail.E["m"][cand][:8])
             if w is not None:
                 return "refuted", tree, None, w, examined
+        self.last_ok = (tree.depth, ok)  # what an inconclusive end leaves settled (`settled_fraction`)
         if time.perf_counter() > deadline or len(tree.lo) + len(bad) > max_boxes:
             return "inconclusive", tree, None, None, examined
         keep = tree.take(np.nonzero(ok)[0])

@@ -118,6 +118,7 @@ class SplitProver:
         self.levels = 3 if self.n == 1 else 2  # bisections of each failing box per round
         self.point = base.point
         self.check_point = base.check_point
+        self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
     def _eval(self, J, lo, hi, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:
@@ -449,6 +450,7 @@ class SplitProver:
                     w = witness_fn(Z[cand][:8])
                     if w is not None:
                         return "refuted", tree, None, w, examined
+            self.last_ok = (tree.depth, sc["ok"])  # what an inconclusive end leaves settled (`settled_fraction`)
             if time.perf_counter() > deadline or len(tree.lo) + len(bad) > max_boxes:
                 return "inconclusive", tree, None, None, examined
             keep = tree.take(np.nonzero(sc["ok"])[0])
