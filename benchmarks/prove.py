@@ -14,6 +14,10 @@ Targets of issue 10: pendulum, Pelican, IWP, ball-and-beam proven >= 0.95 x samp
 in <= 10 s; PERA S1-S3 (default region) >= 0.95 x true in <= 60 s; PERA on
 |q - q*| <= 0.5 rad, speeds <= 5 rad/s and UR5/Panda (gravity compensation):
 proven rate and seconds (or the bottleneck).
+
+Under each case: the seconds of each stage (the sampled falsifiers, the float screens and the arb re-proofs of
+(a) the faces and (c) the decrease) and, for an inconclusive proof, the bottleneck: the slowest stage and the
+share of its partition settled when the budget ended.
 """
 
 from __future__ import annotations
@@ -92,6 +96,10 @@ def run(name, build, budget, which="sharp", method="split"):
         f"{lowered}  [load {os.getloadavg()[0]:.1f}]",
         flush=True,
     )
+    stages = ", ".join(f"{k} {v:.1f} s" for k, v in pf.info.get("seconds_by_stage", {}).items())
+    print(f"{'':16s} stages: {stages}", flush=True)
+    if "bottleneck" in pf.info:
+        print(f"{'':16s} bottleneck: {pf.info['bottleneck']}", flush=True)
     return pf
 
 

@@ -413,6 +413,11 @@ def test_rate_table_says_not_computed():
     emp = next(line for line in text.splitlines() if line.startswith("empirical"))
     assert "not computed (--no-simulate)" in emp
     assert text.splitlines()[-2:] == ["beta_min = 1", "best certificate: sharp"]
+    # an unfinished proof: its row names the bottleneck instead of leaving "why" empty
+    cert.proven_rate = float("nan")
+    cert.proof = {"status": "inconclusive", "info": {"bottleneck": "(a) faces: arb: 7.1 of 10.2 s"}}
+    row = next(line for line in rate_table(cert).splitlines() if line.startswith("proven"))
+    assert "inconclusive" in row and "(a) faces: arb: 7.1 of 10.2 s" in row and "nan" not in row
 
 
 # ------------------------------------------------------------------------- end to end (a computation: slow)

@@ -21,6 +21,7 @@ proven rate.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from typing import Any, Optional
 
 import numpy as np
@@ -32,11 +33,46 @@ from .._rigorous._interval import IntervalBackend
 from .._rigorous._split import SplitProver
 from ._proof_result import ASSUMPTIONS, Proof, claim_of
 
-__all__ = ["Proof", "prove_claim", "claim_of", "ASSUMPTIONS", "METHODS"]
+__all__ = ["Proof", "prove_claim", "claim_of", "ASSUMPTIONS", "METHODS", "SETUP"]
+
+#: Stage name of the session's construction in ``Proof.info["seconds_by_stage"]``: S, Sdot and their
+#: derivatives traced into one program for the interpreter.
+SETUP = "setup: S, Sdot and derivatives traced"
 
 #: Branch-and-bound methods: "split" partitions the q-half of the state only, with the p bounds that
 #: ``S <= c`` implies (`SplitProver`); "full" partitions the whole state (`BoxProver`).
 METHODS = ("split", "full")
+
+
+def settled_fraction(depth, ok) -> float:
+    """Share of a partition's measure in the boxes that passed: a box ``d`` bisections deep is ``2^-d`` of its root.
+
+    Every root box (the region's q-box, or one face) weighs the same.
+    """
+    w = np.exp2(-np.asarray(depth, float))
+    return float(np.sum(w[np.asarray(ok, bool)]) / np.sum(w)) if len(w) else 0.0
+
+
+def _percent(x: float) -> str:
+    """``x`` as a percentage rounded down to 0.1 % (a share short of the whole never reads "100.0 %")."""
+    return f"{np.floor(1000 * x) / 10:.1f} %"
+
+
+def bottleneck(seconds: dict, progress: list) -> str:
+    """One line for an inconclusive proof: the stage that took the most time, and where the budget ended."""
+    if not seconds:
+        return "no stage ran"
+    stage = max(seconds, key=lambda k: seconds[k])
+    total = sum(seconds.values())
+    line = f"{stage}: {seconds[stage]:.1f} of {total:.1f} s"
+    if progress:
+        last = progress[-1]
+        rate = f" at alpha = {last['alpha']:.6g}" if last["alpha"] > 0 else ""
+        line += (
+            f"; the budget ended in {last['stage']}{rate} with {_percent(last['settled'])} of its partition"
+            f" settled ({last['boxes']} boxes)"
+        )
+    return line
 
 
 # ----------------------------------------------------------------------------- S and Sdot of the closed loop
@@ -205,60 +241,85 @@ class _Session:
         self.tree: Optional[Any] = None  # a _Tree (full) or _STree (split)
         self.boxes = 0
         self.depth = 0
+        self.seconds: dict[str, float] = {}  # wall-clock seconds by stage (`_timed`)
+        self.progress: list[dict] = []  # each inconclusive end: its stage, rate and settled share (`_settle`)
+
+    @contextmanager
+    def _timed(self, stage: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t
+
+    def _settle(self, stage: str, alpha: float, depth, ok) -> None:
+        """Record an inconclusive end: the share of the stage's partition whose boxes passed."""
+        self.progress.append(
+            {"stage": stage, "alpha": float(alpha), "settled": settled_fraction(depth, ok), "boxes": int(len(ok))}
+        )
 
     def _count(self, tree, examined):
         self.boxes += examined
         if tree is not None and len(tree.depth):
             self.depth = max(self.depth, int(tree.depth.max()))
 
-    def prove_faces(self, deadline, screen_deadline=None):
-        """(a) on this level: ``(status, witness)``; the screen stops at ``screen_deadline`` (default: ``deadline``)."""
+    def prove_faces(self, deadline, screen_s=None):
+        """(a) on this level: ``(status, witness)``; the screen stops ``screen_s`` seconds after it starts, or at
+        ``deadline`` (the default and the latest)."""
         if self.faces is not None:
             return self.faces
         pr, c = self.pr, self.level
-        w = _falsify(pr, 0.0, c, seed=self.seed, faces=True)
+        with self._timed("(a) faces: sampled falsifier"):
+            w = _falsify(pr, 0.0, c, seed=self.seed, faces=True)
         if w is not None:
             self.faces = ("refuted", dict(w, part="(a) S <= c on the region's boundary"))
             return self.faces
-        root = pr.root(faces=True)
-        self.boxes += len(root.lo)
-        st, tree, kinds, w, ex = pr.grow(
-            root,
-            0.0,
-            c,
-            0.0,
-            deadline=deadline if screen_deadline is None else min(deadline, screen_deadline),
-            max_boxes=self.max_boxes,
-            faces=True,
-            witness_fn=_witness_fn(pr, 0.0, c, True),
-        )
+        with self._timed("(a) faces: screen"):
+            root = pr.root(faces=True)
+            self.boxes += len(root.lo)
+            st, tree, kinds, w, ex = pr.grow(
+                root,
+                0.0,
+                c,
+                0.0,
+                deadline=deadline if screen_s is None else min(deadline, time.perf_counter() + screen_s),
+                max_boxes=self.max_boxes,
+                faces=True,
+                witness_fn=_witness_fn(pr, 0.0, c, True),
+            )
         self._count(tree, ex)
         if st == "refuted":
             self.faces = ("refuted", dict(w, part="(a) S <= c on the region's boundary"))
         elif st == "proven":
-            ok = _confirm(pr, tree, kinds, 0.0, c, 0.0, deadline, self, faces=True)
+            with self._timed("(a) faces: arb"):
+                ok = _confirm(pr, tree, kinds, 0.0, c, 0.0, deadline, self, faces=True)
             self.faces = ("proven", None) if ok is not None else ("inconclusive", None)
         else:
+            if pr.last_ok is not None:
+                self._settle("(a) faces: screen", 0.0, *pr.last_ok)
             return ("inconclusive", None)  # not cached: a later call with more time may finish
         return self.faces
 
     def screen(self, alpha, deadline):
         """Screen (numpy intervals) the decrease at ``alpha`` on the persistent tree: (status, kinds, witness)."""
         pr = self.pr
-        if self.tree is None:
-            self.tree = pr.root(faces=False)
-            self.boxes += 1
-        st, tree, kinds, w, ex = pr.grow(
-            self.tree,
-            alpha,
-            self.level,
-            self.k1_floor,
-            deadline=deadline,
-            max_boxes=self.max_boxes,
-            witness_fn=_witness_fn(pr, alpha, self.level, False),
-        )
+        with self._timed("(c) decrease: screen"):
+            if self.tree is None:
+                self.tree = pr.root(faces=False)
+                self.boxes += 1
+            st, tree, kinds, w, ex = pr.grow(
+                self.tree,
+                alpha,
+                self.level,
+                self.k1_floor,
+                deadline=deadline,
+                max_boxes=self.max_boxes,
+                witness_fn=_witness_fn(pr, alpha, self.level, False),
+            )
         self.tree = tree
         self._count(tree, ex)
+        if st == "inconclusive" and pr.last_ok is not None:
+            self._settle("(c) decrease: screen", alpha, *pr.last_ok)
         if w is not None:
             w = dict(w, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
         return st, kinds, w
@@ -269,13 +330,24 @@ class _Session:
 MAX_DEPTH = 8
 
 
-def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=False, depth=0):
+def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=False):
     """Arb re-proof of every leaf; failed leaves are split, re-screened and re-confirmed (`MAX_DEPTH` rounds).
 
-    Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None.
+    Returns ``(k1, k2)`` (``(inf, 0)`` for faces) or None; a None records (`_Session._settle`) the share of the
+    partition arb re-proved on its first pass.
     """
+    first: list = []
+    r = _confirm_rounds(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces, 0, first)
+    if r is None and first:
+        sess._settle(f"({'a) faces' if faces else 'c) decrease'}: arb", alpha, tree.depth, first[0])
+    return r
+
+
+def _confirm_rounds(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces, depth, first):
     res = pr.confirm_tree(tree, kinds, alpha, level, k1_floor, deadline=deadline)
     k1, k2 = res["k1"], res["k2"]
+    if depth == 0:
+        first.append(res["ok"])
     bad = np.nonzero(~res["ok"])[0]
     if len(bad) == 0:
         return k1, k2
@@ -289,7 +361,7 @@ def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=Fals
     sess._count(child, ex)
     if st != "proven":
         return None
-    r = _confirm(pr, child, ck, alpha, level, k1_floor, deadline, sess, faces, depth + 1)
+    r = _confirm_rounds(pr, child, ck, alpha, level, k1_floor, deadline, sess, faces, depth + 1, first)
     if r is None:
         return None
     return min(k1, r[0]), max(k2, r[1])
@@ -320,6 +392,10 @@ def _result(sess, status, alpha, proven, t0, witness=None, k=(np.nan, np.nan), p
         "at 128 bits"
     )
     info = dict(info or {}, grad_Ud_at_q_star=sess.gstar)
+    info["seconds_by_stage"] = {k: round(v, 3) for k, v in sess.seconds.items()}
+    info["progress"] = list(sess.progress)
+    if status == "inconclusive":
+        info["bottleneck"] = bottleneck(sess.seconds, sess.progress)
     return Proof(
         status=status,
         alpha=float(alpha),
@@ -376,7 +452,8 @@ def _prove_at(sess, alpha, t0, deadline):
     st, w = sess.prove_faces(deadline)
     parts = {"(a) faces": st}
     if st in ("proven", "inconclusive"):
-        wc = _falsify(sess.pr, alpha, sess.level, seed=sess.seed)
+        with sess._timed("(c) decrease: sampled falsifier"):
+            wc = _falsify(sess.pr, alpha, sess.level, seed=sess.seed)
         if wc is not None:
             parts["(c) decrease"] = "refuted"
             wc = dict(wc, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
@@ -387,7 +464,8 @@ def _prove_at(sess, alpha, t0, deadline):
     parts["(c) decrease"] = st
     if st != "proven":
         return _result(sess, st, alpha, np.nan, t0, w, parts=parts)
-    k = _confirm(sess.pr, sess.tree, kinds, alpha, sess.level, sess.k1_floor, deadline, sess)
+    with sess._timed("(c) decrease: arb"):
+        k = _confirm(sess.pr, sess.tree, kinds, alpha, sess.level, sess.k1_floor, deadline, sess)
     if k is None:
         parts["(c) decrease"] = "inconclusive (arb confirmation)"
         return _result(sess, "inconclusive", alpha, np.nan, t0, parts=parts)
@@ -456,4 +534,5 @@ def prove_claim(
     """
     t0 = time.perf_counter()
     sess = _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method)
+    sess.seconds[SETUP] = time.perf_counter() - t0
     return _prove_at(sess, float(alpha), t0, t0 + budget_s)

@@ -11,7 +11,7 @@ from typing import Optional
 
 import numpy as np
 
-from ._proof import _falsify, _local_rate_of_S, _prove_at, _result, _session, _to_state
+from ._proof import SETUP, _falsify, _local_rate_of_S, _prove_at, _result, _session, _to_state
 from ._proof_result import Proof, claim_of
 
 __all__ = ["FACES_SCREEN_SHARE", "FACES_SHARE", "LEVEL_BACKOFF", "prove_rate"]
@@ -45,7 +45,7 @@ def _faces(make, level, adjust_level, t0, deadline):
     # the claimed level: a set that touches a face within the 1e-6 margin makes the screen split without end,
     # so the screen gets `FACES_SCREEN_SHARE`; a screen that finishes gets the rest of the share for arb
     now = time.perf_counter()
-    st, w = sess.prove_faces(min(deadline, now + share), now + FACES_SCREEN_SHARE * budget)
+    st, w = sess.prove_faces(min(deadline, now + share), FACES_SCREEN_SHARE * budget)
     note = None
     for _ in range(6):  # the claimed level leaves the region: prove on the largest sublevel set the faces allow
         if st != "refuted" or not adjust_level:
@@ -112,8 +112,16 @@ def prove_rate(
         level = cl["level"] if level is None else level
         alpha_max = cl["alpha"] if alpha_max is None else alpha_max
 
-    def make(c):
-        return _session(closed_loop, lyapunov, region, c, k1_floor, max_boxes, seed, method)
+    made: list = []
+
+    def make(c):  # a session per level; the traced programs are shared, and so are the stages' records
+        t = time.perf_counter()
+        sess = _session(closed_loop, lyapunov, region, c, k1_floor, max_boxes, seed, method)
+        if made:
+            sess.seconds, sess.progress = made[-1].seconds, made[-1].progress
+        sess.seconds[SETUP] = sess.seconds.get(SETUP, 0.0) + time.perf_counter() - t
+        made.append(sess)
+        return sess
 
     sess, st, w, level_note = _faces(make, level, adjust_level, t0, deadline)
     if st != "proven":
@@ -130,7 +138,8 @@ def prove_rate(
     hi = _local_rate_of_S(sess.pr)
     claim_status, claim_witness = None, None
     if alpha_max is not None and alpha_max > hi:  # above the local rate of S: look for the witness near x*
-        claim_witness = _falsify(sess.pr, alpha_max, sess.level, seed=seed)
+        with sess._timed("(c) decrease: sampled falsifier"):
+            claim_witness = _falsify(sess.pr, alpha_max, sess.level, seed=seed)
         if claim_witness is not None:
             claim_witness = dict(claim_witness, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
             claim_status = "refuted"

@@ -55,6 +55,13 @@ class Proof:
     assumptions : tuple of str
     parts : dict
         Status of (a) faces, (b) envelope, (c) decrease.
+    info : dict
+        Details: ``seconds_by_stage`` (wall-clock seconds of each stage: the sampled falsifiers, the float
+        screens and the arb re-proofs of (a) and (c)); ``progress``, one record for each stage the budget
+        (or a rate's share of it) ended inconclusive: ``stage``, ``alpha``, ``settled`` (the share of the
+        stage's partition whose boxes passed, a box ``d`` bisections deep weighing ``2^-d`` of its root box)
+        and ``boxes``; for an inconclusive proof, ``bottleneck``: the slowest stage and where the budget ended.
+        `prove_rate` adds ``tried`` (the rates and their outcomes) and the level's history.
     """
 
     status: str
@@ -97,7 +104,7 @@ class Proof:
             "arithmetic": self.arithmetic,
             "assumptions": list(self.assumptions),
             "parts": dict(self.parts),
-            "info": {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool, list))},
+            "info": {k: v for k, v in self.info.items() if isinstance(v, (int, float, str, bool, list, dict))},
         }
 
 

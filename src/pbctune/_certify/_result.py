@@ -283,6 +283,8 @@ class Certificate:
                 st += f", {pf.get('boxes', 0)} boxes, {pf['seconds']:.1f} s"
             if pf.get("level") is not None:
                 st += f", on S <= {pf['level']:.6g}"
+            if (pf.get("info") or {}).get("bottleneck"):
+                st += f"; slowest: {pf['info']['bottleneck']}"
             rows.append(("proven (rigorous, arb)", self.proven_rate, st))
         lines = [
             f"Certificate for {self.closed_loop.system.name} ({self.closed_loop.describe().get('controller', '')})",

@@ -68,7 +68,8 @@ def rate_table(cert) -> str:
         rows.append(("proven (rigorous, arb)", cert.proven_rate, "proven", ""))
     else:
         status = "not computed" if proof is None else str(proof.get("status", "not proven"))
-        rows.append(("proven (rigorous, arb)", float("nan"), status, "--prove" if proof is None else ""))
+        why = "--prove" if proof is None else str((proof.get("info") or {}).get("bottleneck", ""))
+        rows.append(("proven (rigorous, arb)", float("nan"), status, why))
     summary = cert.summary().splitlines()
     tail = next((i for i, line in enumerate(summary) if line.startswith("beta_min")), len(summary))
     lines = summary[:2] + [f"{'rate':38s} {'1/s':>12s} {'% of true':>10s}  status"]
