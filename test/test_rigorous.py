@@ -117,6 +117,16 @@ CASES = {
         ),
         lambda x: (x[1] if x[0] > D("0.5") else -x[1]) + max(x[1], x[2]) + min(x[0], D("0.2")) + 1,
     ),
+    # jnp.diagonal and jnp.trace are lax.platform_dependent (platform_index and cond, a gather on the CPU);
+    # lax.switch on an exact index is a cond
+    "diagonal": (
+        lambda x: (
+            jnp.diagonal(jnp.outer(x, x) + jnp.diag(x)) @ jnp.array([1.0, 2.0, 3.0])
+            + jnp.trace(jnp.outer(x, jnp.sin(x)))
+            + jax.lax.switch(1, [lambda y: y[0], lambda y: 2.0 * y[1], lambda y: y[2]], x)
+        ),
+        lambda x: sum((x[i] ** 2 + x[i]) * (i + 1) + x[i] * mp.sin(x[i]) for i in range(3)) + 2 * x[1],
+    ),
     "calls": (
         lambda x: jax.jit(lambda y: y * 2.0)(x[0]) + _softplus(x[1]) + jax.grad(_softplus)(x[2]) + jnp.arange(3.0) @ x,
         lambda x: 2 * x[0] + mp.log(1 + mp.exp(x[1])) + 1 / (1 + mp.exp(-x[2])) + x[1] + 2 * x[2],
@@ -193,6 +203,23 @@ def test_uncovered_primitive_is_refused_by_name(fn, prim):
     bk = IntervalBackend(1)
     with pytest.raises(UnsupportedPrimitiveError, match=f"'{prim}'"):
         evaluate(cj, bk, [bk.from_bounds(np.zeros((1, 2)), np.ones((1, 2)))])
+
+
+def test_cond_runs_the_branch_each_box_decides_and_refuses_an_undecided_one():
+    """``lax.cond`` on a comparison: each box gets its own branch; a box that straddles the switch is refused."""
+    fn = lambda x: jax.lax.cond(x[0] > 0.0, lambda y: y[1] * 3.0, lambda y: -y[1], x)  # noqa: E731
+    cj = make_closed_jaxpr(fn, jnp.ones(2))
+    assert "cond" in {e.primitive.name for e in cj.jaxpr.eqns}
+    lo = np.array([[0.1, 1.0], [-0.5, 1.0]])
+    for B in (IntervalBackend, ArbBackend):
+        bk = B(2)
+        (out,) = evaluate(cj, bk, [bk.from_bounds(lo, lo + 0.2)])
+        blo, bhi = arb_bounds(out) if B is ArbBackend else bk.bounds(out)
+        assert blo[0] <= 3.0 and bhi[0] >= 3.6 and bhi[0] < 3.7  # 3 y1 on [1, 1.2]
+        assert blo[1] <= -1.2 and bhi[1] >= -1.0 and blo[1] > -1.3  # -y1
+    bk = IntervalBackend(1)
+    with pytest.raises(UnsupportedPrimitiveError, match="undecided"):
+        evaluate(cj, bk, [bk.from_bounds(np.array([[-0.1, 1.0]]), np.array([[0.1, 1.2]]))])
 
 
 def test_psd_arb_proves_exactly_what_holds():

@@ -8,11 +8,13 @@ builds on it.
 * `ArbBackend` (python-flint arb balls), `MpmathIVBackend` (mpmath ``iv``): rigorous
   re-confirmation and cross-checks;
 * `evaluate`: a closed jaxpr over enclosures; `UnsupportedPrimitiveError`; `_lapack` adds the rules of
-  ``cholesky`` and ``triangular_solve`` (registered on import of this package);
+  ``cholesky`` and ``triangular_solve``, `_control` those of ``cond`` and ``platform_index`` (``jnp.diagonal``)
+  (registered on import of this package);
 * `psd_interval`, `psd_arb`, `eig_lower_arb`: positive semidefiniteness of symmetric interval matrices.
 """
 
 from ._arb import ArbBackend, MpmathIVBackend, arb_bounds, arb_precision, to_arb
+from ._control import __all__ as _control_rules  # noqa: F401  (registers cond and platform_index)
 from ._interval import LIBM_ULPS, Interval, IntervalBackend, decimal_enclosure
 from ._jaxpr import UnsupportedPrimitiveError, evaluate, make_closed_jaxpr, register, supported_primitives
 from ._lapack import _cholesky as _cholesky_rule  # noqa: F401  (registers cholesky and triangular_solve)

@@ -117,6 +117,7 @@ def _elementwise(name):
                 "min": np.minimum,
                 "abs": np.abs,
                 "sign": np.sign,
+                "clamp": lambda lo, x, hi: np.minimum(np.maximum(x, lo), hi),
             }.get(name)
             if f is None:
                 raise UnsupportedPrimitiveError(f"integer {name} is not covered")
