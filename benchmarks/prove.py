@@ -17,7 +17,7 @@ proven rate and seconds (or the bottleneck).
 
 Under each case: the seconds of each stage (the sampled falsifiers, the float screens and the arb re-proofs of
 (a) the faces and (c) the decrease) and, for an inconclusive proof, the bottleneck: the slowest stage and the
-share of its partition settled when the budget ended.
+share of the last unfinished stage's partition that was settled.
 """
 
 from __future__ import annotations

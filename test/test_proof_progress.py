@@ -12,7 +12,7 @@ import pytest
 
 from conftest import PEND_EPS as EPS
 from conftest import pendulum_proof_setup
-from pbctune._certify._proof import SETUP, _percent, bottleneck, prove_claim, settled_fraction
+from pbctune._certify._proof import SETUP, _confirm, _percent, _session, bottleneck, prove_claim, settled_fraction
 from pbctune._rigorous import IntervalBackend, evaluate
 from pbctune._rigorous._bnb import BoxProver
 
@@ -37,7 +37,7 @@ def test_bottleneck_names_the_slowest_stage_and_where_the_budget_ended():
     progress = [{"stage": "(c) decrease: arb", "alpha": 0.5, "settled": 0.972, "boxes": 4096}]
     line = bottleneck(seconds, progress)
     assert line.startswith("(c) decrease: arb: 7.5 of 10.5 s")
-    assert "at alpha = 0.5" in line and "97.2 %" in line and "4096 boxes" in line
+    assert "last unfinished: (c) decrease: arb at alpha = 0.5, 97.2 %" in line and "4096 boxes" in line
     assert bottleneck({}, []) == "no stage ran"
     assert bottleneck({"(a) faces: screen": 1.0}, []) == "(a) faces: screen: 1.0 of 1.0 s"
 
@@ -88,3 +88,15 @@ def test_an_unfinished_proof_reports_time_by_stage_progress_and_bottleneck(metho
     assert info["bottleneck"].startswith(slowest)
     d = json.loads(json.dumps(pf.to_dict()))
     assert d["info"]["bottleneck"] == info["bottleneck"] and d["info"]["progress"] == info["progress"]
+
+
+def test_an_arb_stage_cut_off_at_once_records_nothing_settled():
+    """A decrease screen that passes, then its arb re-proof with no time left: a "(c) decrease: arb" record with
+    none of the partition settled, and no proof."""
+    cl, fam, region = pendulum_proof_setup()
+    sess = _session(cl, (fam, [EPS]), region, 0.029, None, 400_000, 0, "split")
+    st, kinds, _ = sess.screen(1.0, np.inf)
+    assert st == "proven"
+    assert _confirm(sess.pr, sess.tree, kinds, 1.0, sess.level, sess.k1_floor, -np.inf, sess) is None
+    last = sess.progress[-1]
+    assert last["stage"] == "(c) decrease: arb" and last["settled"] == 0.0 and last["boxes"] == len(kinds)

@@ -140,6 +140,23 @@ CASES = {
 }
 
 
+def test_diagonal_and_trace_are_enclosed_tightly():
+    """The covered branch of ``jnp.diagonal`` is a mask and a sum: exact on exact inputs, tight on a box."""
+    fj, _ = CASES["diagonal"]
+    cj = make_closed_jaxpr(fj, jnp.full(3, 0.3))
+    assert "platform_index" in str(cj.jaxpr)
+    x = np.array([0.2, -0.4, 0.7])
+    corners = np.array(np.meshgrid(*[[-1e-3, 1e-3]] * 3)).reshape(3, -1).T + x
+    span = np.ptp([float(fj(jnp.asarray(c))) for c in corners])  # the function is monotone on this box
+    for B in (IntervalBackend, ArbBackend):
+        bk = B(2)
+        lo, hi = np.vstack([x - 1e-3, x]), np.vstack([x + 1e-3, x])
+        (out,) = evaluate(cj, bk, [bk.from_bounds(lo, hi)])
+        blo, bhi = arb_bounds(out) if B is ArbBackend else bk.bounds(out)
+        assert span <= bhi[0] - blo[0] < 1.5 * span, (B, blo, bhi, span)
+        assert bhi[1] - blo[1] < 1e-13  # a point: only rounding
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_interval_encloses_true_values(name):
     """Every enclosure (numpy intervals, arb, mpmath iv) contains the 40-digit value at 64 points per box."""
@@ -218,8 +235,27 @@ def test_cond_runs_the_branch_each_box_decides_and_refuses_an_undecided_one():
         assert blo[0] <= 3.0 and bhi[0] >= 3.6 and bhi[0] < 3.7  # 3 y1 on [1, 1.2]
         assert blo[1] <= -1.2 and bhi[1] >= -1.0 and blo[1] > -1.3  # -y1
     bk = IntervalBackend(1)
-    with pytest.raises(UnsupportedPrimitiveError, match="undecided"):
+    with pytest.raises(UnsupportedPrimitiveError, match="undecided comparison"):
         evaluate(cj, bk, [bk.from_bounds(np.array([[-0.1, 1.0]]), np.array([[0.1, 1.2]]))])
+
+
+def test_switch_box_by_box_with_a_constant_branch_and_domain_flags_of_the_branch_taken_only():
+    """``lax.switch`` on an index each box decides: a constant branch beside box-dependent ones, and a branch's
+    domain error (sqrt of a negative) flags only the boxes that take that branch."""
+    branches = [lambda y: jnp.float64(5.0), lambda y: jnp.sqrt(y[1]), lambda y: y[0] * y[1]]
+    fn = lambda x: jax.lax.switch((x[0] > 0.0).astype(int) + (x[0] > 1.0).astype(int), branches, x)  # noqa: E731
+    cj = make_closed_jaxpr(fn, jnp.ones(2))
+    lo = np.array([[-1.0, -4.0], [0.5, 4.0], [2.0, -3.0], [0.5, -1.0]])
+    hi = lo + 0.1
+    for B in (IntervalBackend, ArbBackend):
+        bk = B(4)
+        (out,) = evaluate(cj, bk, [bk.from_bounds(lo, hi)])
+        blo, bhi = arb_bounds(out) if B is ArbBackend else bk.bounds(out)
+        assert blo[0] <= 5.0 <= bhi[0] and bhi[0] - blo[0] < 1e-12  # branch 0 (a constant)
+        assert blo[1] <= 2.0 and np.sqrt(4.1) <= bhi[1] < 2.03  # branch 1: sqrt(y1) on [4, 4.1]
+        assert blo[2] <= 2.1 * -3.0 and bhi[2] >= 2.0 * -2.9 and blo[2] > -6.4  # branch 2: y0 y1
+        # boxes 0 and 2 take no sqrt branch although y1 < 0 there; box 3 takes it on y1 < 0
+        assert bk.invalid.tolist() == [False, False, False, True], B
 
 
 def test_psd_arb_proves_exactly_what_holds():

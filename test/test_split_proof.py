@@ -91,6 +91,10 @@ def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
     )
     assert pf.status == "proven"
     assert 0.8 * SHARP <= pf.proven_rate <= SHARP <= pb.local_rate(cl)
+    # the stages' seconds are of the whole bisection (every rate tried), within the proof's own seconds
+    spent = pf.info["seconds_by_stage"]
+    assert {"(a) faces: screen", "(a) faces: arb", "(c) decrease: screen", "(c) decrease: arb"} <= set(spent)
+    assert 0.5 * pf.seconds <= sum(spent.values()) <= pf.seconds + 1e-3, (spent, pf.seconds)
     dense_grid_agrees(cl, fam, region, pf, pf.proven_rate, pf.level, 401)  # the proven rate attacked too
 
 

@@ -59,7 +59,7 @@ def _percent(x: float) -> str:
 
 
 def bottleneck(seconds: dict, progress: list) -> str:
-    """One line for an inconclusive proof: the stage that took the most time, and where the budget ended."""
+    """One line for an inconclusive proof: the stage that took the most time, and the last stage left unfinished."""
     if not seconds:
         return "no stage ran"
     stage = max(seconds, key=lambda k: seconds[k])
@@ -69,7 +69,7 @@ def bottleneck(seconds: dict, progress: list) -> str:
         last = progress[-1]
         rate = f" at alpha = {last['alpha']:.6g}" if last["alpha"] > 0 else ""
         line += (
-            f"; the budget ended in {last['stage']}{rate} with {_percent(last['settled'])} of its partition"
+            f"; last unfinished: {last['stage']}{rate}, {_percent(last['settled'])} of its partition"
             f" settled ({last['boxes']} boxes)"
         )
     return line

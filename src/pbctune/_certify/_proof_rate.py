@@ -187,5 +187,7 @@ def prove_rate(
     if level_note is not None:
         proof.info.update(level_note)
         proof.info["level_lowered"] = True
+    proof.info["seconds_by_stage"] = {k: round(v, 3) for k, v in sess.seconds.items()}  # the later rates too
+    proof.info["progress"] = list(sess.progress)
     proof.seconds = time.perf_counter() - t0
     return proof

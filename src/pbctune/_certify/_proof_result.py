@@ -60,7 +60,7 @@ class Proof:
         screens and the arb re-proofs of (a) and (c)); ``progress``, one record for each stage the budget
         (or a rate's share of it) ended inconclusive: ``stage``, ``alpha``, ``settled`` (the share of the
         stage's partition whose boxes passed, a box ``d`` bisections deep weighing ``2^-d`` of its root box)
-        and ``boxes``; for an inconclusive proof, ``bottleneck``: the slowest stage and where the budget ended.
+        and ``boxes``; for an inconclusive proof, ``bottleneck``: the slowest stage and the last unfinished one.
         `prove_rate` adds ``tried`` (the rates and their outcomes) and the level's history.
     """
 

@@ -113,6 +113,8 @@ class BoxProver:
         self.hess0 = [
             np.asarray(a.mid)[0] for a in evaluate(self.J2, bk, [bk.from_bounds(z0n, z0n), bk.exact(self.theta)])
         ]
+        if not all(np.all(np.isfinite(h)) for h in self.hess0):  # an unbounded enclosure: the float values
+            self.hess0 = [np.asarray(a) for a in jax.jit(jaxpr_as_fun(self.J2))(z0, th0)]
 
     def point(self, Z, theta):
         """Float ``(S, Sd)`` at the rows of ``Z`` (jitted; padded to powers of two to reuse compilations)."""
