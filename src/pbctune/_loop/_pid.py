@@ -54,9 +54,16 @@ class PIDPBC(Controller):
 
     # ---------------------------------------------------------- (24)
     def Ud(self, q):
-        """``U_d = (G^T q + kappa)^T K_I (G^T q + kappa) / 2 + U(q)`` (24); no ``U`` for (35)."""
+        """``U_d = (G^T q + kappa)^T K_I (G^T q + kappa) / 2 + U(q)`` (24); no ``U`` for (35).
+
+        The quadratic form is the sum of ``K_I[i, j] e_i e_j`` with ``e_i e_i`` written as a square, so that an
+        enclosure of ``U_d`` over a box (the prover's) is never below 0 where ``K_I`` is diagonal: ``e^T (K_I e)``
+        over ``|e_i| <= r`` reaches ``-sum K_I[i, i] r^2`` (UR5: ``-12`` on ``|q - q*| <= 0.1``, its true minimum 0).
+        """
         e = self.system.G.T @ q + self.kappa
-        Ui = 0.5 * e @ self.KI @ e
+        m = e.shape[0]
+        W = jnp.asarray(jnp.where(jnp.eye(m, dtype=bool), (e * e)[:, None], jnp.outer(e, e)))
+        Ui = 0.5 * jnp.sum(jnp.multiply(self.KI, W))
         if not self.gravity_compensation:
             return Ui + self.system.U(q)
         if self.compensator is not None:

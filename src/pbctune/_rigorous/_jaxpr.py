@@ -123,6 +123,8 @@ def _elementwise(name):
                 raise UnsupportedPrimitiveError(f"integer {name} is not covered")
             return f(*ins)
         vs = [ctx.lift(x, nd) for x in ins]
+        if name == "mul" and eqn.invars[0] is eqn.invars[1]:  # x * x: one value, so its square (never < 0)
+            return bk.sqr(vs[0])
         if name in unary:
             fn = {"square": bk.sqr}.get(name) or getattr(bk, name)
             return fn(vs[0])
