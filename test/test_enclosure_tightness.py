@@ -27,6 +27,21 @@ def test_a_value_times_itself_is_its_square_and_two_values_are_not(B):
     assert plo[0] <= -2.0 and phi[0] >= 4.0  # x0 x1: [-2, 4], not a square
 
 
+@pytest.mark.parametrize("B", [IntervalBackend, ArbBackend, MpmathIVBackend])
+def test_a_vector_dotted_with_itself_is_a_sum_of_squares(B):
+    def f(x):
+        v = x[:2]
+        return v @ v, v @ x[1:]  # one operand twice; two different ones
+
+    cj = make_closed_jaxpr(f, jnp.ones(3))
+    bk = B(1)
+    lo, hi = np.array([[-1.0, -2.0, -1.0]]), np.array([[2.0, 1.0, 2.0]])
+    vv, vw = evaluate(cj, bk, [bk.from_bounds(lo, hi)])
+    (alo, ahi), (blo, bhi) = (arb_bounds(v) if B is ArbBackend else bk.bounds(v) for v in (vv, vw))
+    assert -1e-7 <= alo[0] <= 0.0 and 8.0 <= ahi[0] < 8.0 + 1e-6  # x0^2 + x1^2: [0, 8]
+    assert blo[0] <= -6.0  # x0 x1 + x1 x2 is not a square: the plain products' [-4, 2] + [-4, 2] at least
+
+
 def _loop(ki):
     return pb.pid_pbc(
         pb.models.pera(), kp=[5.0, 15.0, 20.0], ki=ki, q_star=[-1.8, 1.57, 0.78], gravity_compensation=True

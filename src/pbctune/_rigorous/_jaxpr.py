@@ -373,7 +373,9 @@ def _dot_general(ctx, eqn, ins):
 
     xp = bk.struct(xp, lambda a: ex(a, 1 + nb + nlf, nrf))
     yp = bk.struct(yp, lambda a: ex(a, 1 + nb, nlf))
-    prod = bk.mul(xp, yp)
+    # x . x (one operand, contracted alike, no free axis): each product is an entry times itself, a square
+    same = eqn.invars[0] is eqn.invars[1] and lc == rc and lb == rb and not lf
+    prod = bk.sqr(xp) if same else bk.mul(xp, yp)
     if nc == 0:
         return prod
     nd = 1 + nb + nlf + nrf + nc
