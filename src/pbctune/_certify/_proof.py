@@ -339,7 +339,7 @@ def _confirm(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces=Fals
     first: list = []
     r = _confirm_rounds(pr, tree, kinds, alpha, level, k1_floor, deadline, sess, faces, 0, first)
     if r is None and first:
-        sess._settle(f"({'a) faces' if faces else 'c) decrease'}: arb", alpha, tree.depth, first[0])
+        sess._settle("(a) faces: arb" if faces else "(c) decrease: arb", alpha, tree.depth, first[0])
     return r
 
 
