@@ -187,10 +187,14 @@ class IntervalBackend:
 
     def mul(self, a, b):
         with np.errstate(invalid="ignore", over="ignore"):
-            p = [a.lo * b.lo, a.lo * b.hi, a.hi * b.lo, a.hi * b.hi]
-        p = [np.where(np.isnan(x), 0.0, x) for x in p]  # 0 * inf endpoint products are 0 for real intervals
-        lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
-        hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+            p0, p1, p2, p3 = a.lo * b.lo, a.lo * b.hi, a.hi * b.lo, a.hi * b.hi
+        # a NaN endpoint product is 0 * inf, which is 0 for real intervals: fmin and fmax skip it, and the product
+        # of the other endpoint pair (0 times a finite endpoint, or an infinite one) is among the others, except
+        # when all four are 0 * inf ([0, 0] times [-inf, inf]), whose product is 0
+        lo = np.fmin(np.fmin(p0, p1), np.fmin(p2, p3))
+        hi = np.fmax(np.fmax(p0, p1), np.fmax(p2, p3))
+        if np.isnan(lo).any():
+            lo, hi = np.where(np.isnan(lo), 0.0, lo), np.where(np.isnan(hi), 0.0, hi)
         return Interval(_down(lo), _up(hi))
 
     def div(self, a, b):

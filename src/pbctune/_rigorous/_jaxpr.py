@@ -23,8 +23,11 @@ from __future__ import annotations
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
+from jax.extend.core import Literal
 
 from .._errors import PbcError
+from ._interval import Interval
+from ._subprogram import _live_uncached
 
 __all__ = ["evaluate", "UnsupportedPrimitiveError", "supported_primitives", "make_closed_jaxpr"]
 
@@ -75,6 +78,11 @@ class _Ctx:
     def lift(self, x, ndim):
         """A backend value with ``1 + ndim`` axes (concrete floats/ints enclosed as decimals)."""
         bk = self.bk
+        if isinstance(x, Interval):  # a backend value with its batch axis already: the fast path
+            if x.lo.ndim >= 1 + ndim:
+                return x
+        elif isinstance(x, np.ndarray) and x.dtype == object and x.ndim >= 1 + ndim:
+            return x
         if isinstance(x, _Tri):
             raise UnsupportedPrimitiveError(
                 "a comparison result is used as a number; the interpreter only selects on comparisons (select_n)."
@@ -107,7 +115,7 @@ def _elementwise(name):
     def rule(ctx, eqn, ins):
         bk = ctx.bk
         nd = len(eqn.outvars[0].aval.shape)
-        if all(_concrete(x) and not _is_float(x) for x in ins):  # integer/bool arithmetic: exact
+        if type(ins[0]) is not Interval and all(_concrete(x) and not _is_float(x) for x in ins):  # integers: exact
             f = {
                 "add": np.add,
                 "sub": np.subtract,
@@ -513,22 +521,7 @@ def _live(jaxpr, wanted):
     return keep
 
 
-def _live_uncached(jaxpr, wanted):
-    from jax.extend.core import Var
-
-    need = {v for v in wanted if isinstance(v, Var)}
-    keep = []
-    for k in range(len(jaxpr.eqns) - 1, -1, -1):
-        e = jaxpr.eqns[k]
-        if e.effects or any(o in need for o in e.outvars):
-            keep.append(k)
-            need.update(v for v in e.invars if isinstance(v, Var))
-    return keep[::-1]
-
-
 def _read(env, v):
-    from jax.extend.core import Literal
-
     if isinstance(v, Literal):
         return np.asarray(v.val)
     return env[v]

@@ -4,9 +4,21 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from ._jaxpr import _live_uncached
-
 __all__ = ["sub_program"]
+
+
+def _live_uncached(jaxpr, wanted) -> list[int]:
+    """Indices of the equations of ``jaxpr`` that the outputs ``wanted`` need (backward liveness)."""
+    from jax.extend.core import Var
+
+    need = {v for v in wanted if isinstance(v, Var)}
+    keep = []
+    for k in range(len(jaxpr.eqns) - 1, -1, -1):
+        e = jaxpr.eqns[k]
+        if e.effects or any(o in need for o in e.outvars):
+            keep.append(k)
+            need.update(v for v in e.invars if isinstance(v, Var))
+    return keep[::-1]
 
 
 def sub_program(closed_jaxpr, outputs: Sequence[int]):
