@@ -347,3 +347,31 @@ def test_arb_even_powers_and_abs_of_balls_about_zero_are_hulls():
             assert np.all(lo >= -1e-8 * hi), (name, lo.min())  # arb stores radii to 30 bits
     naive = np.array([float((x * x).lower().mid()) for x in a])
     assert naive.min() < -0.1  # the ball product alone would not do
+
+
+@pytest.mark.parametrize(
+    "a, b, want",
+    [
+        # 0 * inf endpoint products: the real product of the intervals, never NaN
+        ((0.0, 0.0), (-np.inf, np.inf), (0.0, 0.0)),
+        ((0.0, 2.0), (-np.inf, 3.0), (-np.inf, 6.0)),
+        ((-1.0, 0.0), (5.0, np.inf), (-np.inf, 0.0)),
+        ((0.0, np.inf), (0.0, np.inf), (0.0, np.inf)),
+        ((0.0, 0.0), (1.0, np.inf), (0.0, 0.0)),
+        ((-np.inf, 0.0), (0.0, 0.0), (0.0, 0.0)),
+        ((-2.0, 3.0), (-np.inf, np.inf), (-np.inf, np.inf)),
+        # finite: the hull of the four endpoint products, rounded outward
+        ((-2.0, 3.0), (-5.0, 7.0), (-15.0, 21.0)),
+        ((0.1, 0.3), (0.7, 0.9), (0.07, 0.27)),
+    ],
+)
+def test_interval_product_of_endpoints_with_zero_and_infinity(a, b, want):
+    bk = IntervalBackend(1)
+    r = bk.mul(bk.from_bounds(np.array([a[0]]), np.array([a[1]])), bk.from_bounds(np.array([b[0]]), np.array([b[1]])))
+    lo, hi = float(r.lo[0]), float(r.hi[0])
+    assert not (np.isnan(lo) or np.isnan(hi))
+    assert lo <= want[0] and hi >= want[1]
+    # at most one ulp outward (exact 0 and infinite ends stay where they are, up to the rounding step)
+    assert lo >= np.nextafter(np.nextafter(want[0], -np.inf), -np.inf) and hi <= np.nextafter(
+        np.nextafter(want[1], np.inf), np.inf
+    )
