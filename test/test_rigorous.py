@@ -14,6 +14,7 @@ from pbctune._rigorous import (
     ArbBackend,
     IntervalBackend,
     MpmathIVBackend,
+    SoundIntervalBackend,
     UnsupportedPrimitiveError,
     arb_bounds,
     decimal_enclosure,
@@ -159,7 +160,8 @@ def test_diagonal_and_trace_are_enclosed_tightly():
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_interval_encloses_true_values(name):
-    """Every enclosure (numpy intervals, arb, mpmath iv) contains the 40-digit value at 64 points per box."""
+    """Every enclosure (numpy intervals, sound numpy intervals, arb, mpmath iv) contains the 40-digit value at
+    64 points per box."""
     fj, fm = CASES[name]
     cj = make_closed_jaxpr(fj, jnp.full(3, 0.3))
     rng = np.random.default_rng(7)
@@ -168,7 +170,7 @@ def test_interval_encloses_true_values(name):
     rad = rng.uniform(1e-3, 0.05, size=(6, 3))
     lo, hi = centres - rad, centres + rad
     bounds = []
-    for B in (IntervalBackend, ArbBackend, MpmathIVBackend):
+    for B in (IntervalBackend, SoundIntervalBackend, ArbBackend, MpmathIVBackend):
         bk = B(len(lo))
         (out,) = evaluate(cj, bk, [bk.from_bounds(lo, hi)])
         assert not bk.invalid.any()
@@ -375,3 +377,46 @@ def test_interval_product_of_endpoints_with_zero_and_infinity(a, b, want):
     assert lo >= np.nextafter(np.nextafter(want[0], -np.inf), -np.inf) and hi <= np.nextafter(
         np.nextafter(want[1], np.inf), np.inf
     )
+
+
+_ELEMENTARY = {
+    "sin": (np.sin, mp.sin),
+    "cos": (np.cos, mp.cos),
+    "exp": (np.exp, mp.exp),
+    "log": (np.log, mp.log),
+    "tanh": (np.tanh, mp.tanh),
+    "asinh": (np.arcsinh, mp.asinh),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_ELEMENTARY))
+def test_sound_backend_proves_elementary_functions_at_hard_points(name):
+    """`SoundIntervalBackend` takes each elementary function at an interval's ends from arb: the 40-digit value
+    lies inside at arguments where libm's error and the argument reduction are hardest (near multiples of
+    pi/2, huge, tiny, subnormal), each point enclosure at most 4 ulps wide; unbounded ends give the limits."""
+    fn, ref = _ELEMENTARY[name]
+    pi = float(np.pi)
+    x = np.array([pi, pi / 2, 2 * pi, 1e22, 1e300, 355.0, 1e-300, 5e-324, 0.3, 0.1, 7.0, 100.0, 700.0, 1e5])
+    if name not in ("log",):
+        x = np.concatenate([x, -x])
+    bk = SoundIntervalBackend(1)
+    lo, hi = bk._fn_bounds(fn, x)
+    for xi, li, hi_ in zip(x, lo, hi):
+        v = ref(D(float(xi)))
+        assert D(float(li)) <= v <= D(float(hi_)), (name, xi, li, hi_, v)
+        if np.isfinite(li) and np.isfinite(hi_):
+            assert hi_ <= np.nextafter(np.nextafter(np.nextafter(np.nextafter(li, np.inf), np.inf), np.inf), np.inf)
+    # the ends of unbounded intervals: the exact IEEE limits (sin and cos: NaN, which the rule widens to [-1, 1])
+    inf = np.array([-np.inf, np.inf])
+    lo, hi = bk._fn_bounds(fn, inf if name != "log" else inf[1:])
+    want = {"exp": [0.0, np.inf], "tanh": [-1.0, 1.0], "asinh": [-np.inf, np.inf], "log": [np.inf]}.get(name)
+    if want is not None:
+        assert lo.tolist() == want and hi.tolist() == want
+    else:
+        r = getattr(bk, name)(bk.from_bounds(np.array([[-np.inf, 0.1]]), np.array([[0.2, np.inf]])))
+        assert r.lo.tolist() == [[-1.0, -1.0]] and r.hi.tolist() == [[1.0, 1.0]]
+
+
+def test_sound_backend_refuses_a_function_it_cannot_prove():
+    with pytest.raises(TypeError, match="no arb counterpart"):
+        SoundIntervalBackend(1)._fn_bounds(np.arctan, np.array([0.5]))

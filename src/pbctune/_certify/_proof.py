@@ -30,6 +30,7 @@ from .._errors import PbcError
 from .._rigorous._arb import ArbBackend
 from .._rigorous._bnb import BoxProver
 from .._rigorous._interval import IntervalBackend
+from .._rigorous._interval_sound import SoundIntervalBackend
 from .._rigorous._split import SplitProver
 from ._proof_result import ASSUMPTIONS, Proof, claim_of
 
@@ -386,11 +387,16 @@ def _k1_floor(pr, k1_floor):
 def _result(sess, status, alpha, proven, t0, witness=None, k=(np.nan, np.nan), parts=None, info=None):
     if witness is not None and "z" in witness:
         witness = dict(witness, state=_to_state(sess, witness["z"]))
-    arith = (
-        f"{'q-boxes with p bounds' if sess.method == 'split' else 'boxes of the whole state'}; "
-        f"{IntervalBackend.name} screen; every leaf re-proven in {ArbBackend.name} (64 bits); witnesses in arb "
-        "at 128 bits"
-    )
+    if sess.method == "split":
+        arith = (
+            f"q-boxes with p bounds; {IntervalBackend.name} screen; every leaf re-proven: its programs enclosed "
+            f"in {SoundIntervalBackend.name}, its tests in {ArbBackend.name} (64 bits); witnesses in arb at 128 bits"
+        )
+    else:
+        arith = (
+            f"boxes of the whole state; {IntervalBackend.name} screen; every leaf re-proven in {ArbBackend.name} "
+            "(64 bits); witnesses in arb at 128 bits"
+        )
     info = dict(info or {}, grad_Ud_at_q_star=sess.gstar)
     info["seconds_by_stage"] = {k: round(v, 3) for k, v in sess.seconds.items()}
     info["progress"] = list(sess.progress)

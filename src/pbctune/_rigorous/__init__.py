@@ -5,6 +5,7 @@ No domain knowledge: this subpackage imports nothing from pbctune but
 builds on it.
 
 * `Interval`, `IntervalBackend`: vectorized numpy intervals, outward rounding (fast path);
+  `SoundIntervalBackend`: the same with arb's elementary functions (the evaluations that decide a proof);
 * `ArbBackend` (python-flint arb balls), `MpmathIVBackend` (mpmath ``iv``): rigorous
   re-confirmation and cross-checks;
 * `evaluate`: a closed jaxpr over enclosures; `UnsupportedPrimitiveError`; `_lapack` adds the rules of
@@ -16,6 +17,7 @@ builds on it.
 from ._arb import ArbBackend, MpmathIVBackend, arb_bounds, arb_precision, to_arb
 from ._control import __all__ as _control_rules  # noqa: F401  (registers cond and platform_index)
 from ._interval import LIBM_ULPS, Interval, IntervalBackend, decimal_enclosure
+from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import UnsupportedPrimitiveError, evaluate, make_closed_jaxpr, register, supported_primitives
 from ._lapack import _cholesky as _cholesky_rule  # noqa: F401  (registers cholesky and triangular_solve)
 from ._psd import eig_lower_arb, eig_lower_interval, psd_arb, psd_interval
@@ -23,6 +25,7 @@ from ._psd import eig_lower_arb, eig_lower_interval, psd_arb, psd_interval
 __all__ = [
     "Interval",
     "IntervalBackend",
+    "SoundIntervalBackend",
     "decimal_enclosure",
     "LIBM_ULPS",
     "ArbBackend",

@@ -258,9 +258,16 @@ class IntervalBackend:
         return Interval(np.sign(a.lo), np.sign(a.hi))
 
     # ------------------------------------------------------------ libm (widened, re-confirmed by arb)
-    def _monotone(self, fn, a, k=LIBM_ULPS):
+    def _fn_bounds(self, fn, x):
+        """Lower and upper bounds of the libm function ``fn`` at the floats ``x``: its value widened by
+        `LIBM_ULPS` ulps on each side (not proven: `SoundIntervalBackend` replaces this by arb)."""
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return Interval(*_clean(_down_k(fn(a.lo), k), _up_k(fn(a.hi), k)))
+            y = fn(x)
+        return _down_k(y, LIBM_ULPS), _up_k(y, LIBM_ULPS)
+
+    def _monotone(self, fn, a):
+        """An increasing ``fn`` on intervals: its bounds at the two ends."""
+        return Interval(*_clean(self._fn_bounds(fn, a.lo)[0], self._fn_bounds(fn, a.hi)[1]))
 
     def exp(self, a):
         r = self._monotone(np.exp, a)
@@ -283,10 +290,8 @@ class IntervalBackend:
     def _periodic(self, fn, a, x_max, x_min):
         """``fn`` = sin or cos on intervals; ``x_max``/``x_min`` the phases of its maxima/minima."""
         two_pi = 2.0 * np.pi
-        with np.errstate(invalid="ignore"):
-            f_lo, f_hi = fn(a.lo), fn(a.hi)
-        lo = _down_k(np.minimum(f_lo, f_hi), LIBM_ULPS)
-        hi = _up_k(np.maximum(f_lo, f_hi), LIBM_ULPS)
+        (l0, u0), (l1, u1) = self._fn_bounds(fn, a.lo), self._fn_bounds(fn, a.hi)
+        lo, hi = np.minimum(l0, l1), np.maximum(u0, u1)
         # a critical point x0 + 2 k pi inside [lo, hi], decided with a margin (including one too many is safe)
         slack = 1e-9 * (1.0 + np.abs(a.lo) + np.abs(a.hi))
         for x0, which in ((x_max, "max"), (x_min, "min")):

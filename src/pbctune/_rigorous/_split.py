@@ -39,7 +39,7 @@ same form ``M_S`` of ``S``, ``-(M_V + tau M_{c-S})`` positive semidefinite for a
 face's base point. Every matrix test is Jacobi-scaled by powers of two (`psd_scaled`).
 
 The screen runs on float bounds of numpy intervals (`IntervalBackend`);
-`SplitProver.confirm_tree` re-proves every leaf in arb ball arithmetic, which alone decides.
+`SplitProver.confirm_tree` re-proves every leaf (`pbctune._rigorous._split_arb`), which alone decides.
 """
 
 from __future__ import annotations
@@ -468,7 +468,7 @@ class SplitProver:
         return self.split(tree)
 
     # ------------------------------------------------------------ arb confirmation
-    def confirm_tree(self, tree, kinds, alpha, level, k1_floor, *, prec=64, chunk=128, deadline=np.inf) -> dict:
+    def confirm_tree(self, tree, kinds, alpha, level, k1_floor, *, prec=64, chunk=256, deadline=np.inf) -> dict:
         """Re-prove every leaf in arb with its screen's kind and p bounds; same contract as `BoxProver.confirm`."""
         from flint import arb
 
@@ -486,21 +486,21 @@ class SplitProver:
             for idx in chunks:
                 if time.perf_counter() > deadline:
                     break
-                res = self._confirm_chunk(tree, idx, kinds[idx], A2, C, k1_floor)
+                res = self._confirm_chunk(tree, idx, kinds[idx], A2, C, k1_floor, deadline)
                 ok[idx] = res[0]
                 k1s += res[1]
                 k2s += res[2]
                 # ball arithmetic is wider than the screen's endpoints on wide hulls: near leaves it fails get the far test
                 retry = idx[~res[0] & (kinds[idx] == "near")]
                 if len(retry):
-                    res = self._confirm_chunk(tree, retry, np.full(len(retry), "far"), A2, C, k1_floor)
+                    res = self._confirm_chunk(tree, retry, np.full(len(retry), "far"), A2, C, k1_floor, deadline)
                     ok[retry] = res[0]
                     k1s += res[1]
                     k2s += res[2]
         return {"ok": ok, "k1": float(min(k1s)) if k1s else float("inf"), "k2": float(max(k2s)) if k2s else 0.0}
 
-    def _confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor):
-        return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor)
+    def _confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
+        return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor, deadline)
 
 
 def _row_scaled(x):

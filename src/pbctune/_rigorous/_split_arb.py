@@ -4,17 +4,25 @@ The float screen only proposes; this module decides. For a leaf it proves in arb
 (``A <= Hess_pp S`` with ``A`` positive definite, then the ellipsoid bound), and the leaf's own test (drop,
 near or far, see `pbctune._rigorous._split`), every matrix test by a Cholesky factorization with certainly
 positive pivots after an exact power-of-two scaling.
+
+The programs (values, gradients, Hessians of ``S`` and ``Sd`` on the leaves) are enclosed by
+`SoundIntervalBackend`: numpy intervals with outward rounding whose elementary functions are arb's, all
+leaves of a chunk at once; the enclosures are then taken into arb balls for the tests. Measured on PERA S1
+(2 cores): whole programs in arb were wider (midpoint-radius products about 0 compound), so that 240 of
+the 408 decrease leaves the screen passed failed there and were split again, and a leaf cost about 30 ms.
 """
 
 from __future__ import annotations
 
+import time
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-from ._arb import ArbBackend, arb_bounds
+from ._arb import arb_bounds, to_arb
 from ._bnb import _prove_lower
+from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
 
@@ -106,8 +114,8 @@ def _box_lower_arb(s0, babs, lam, h):
     return out
 
 
-def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
-    """Re-prove the leaves ``idx`` of ``tree`` in arb: ``(ok, k1s, k2s)``."""
+def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
+    """Re-prove the leaves ``idx`` of ``tree`` in arb: ``(ok, k1s, k2s)``; leaves left at ``deadline`` fail."""
     from flint import arb
 
     n = pr.n
@@ -131,11 +139,13 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     # faces and dropped leaves need S alone: Sd, most of every program's cost in arb (J2: 6x), is not evaluated
     s_only = faces or bool(np.all(kinds == "drop"))
 
-    # S's and Sd's outputs, or S's alone (Sd: None), as in the screen
+    # S's and Sd's outputs, or S's alone (Sd: None), as in the screen: enclosed by numpy intervals with arb's
+    # elementary functions (`SoundIntervalBackend`), then taken into arb balls for the leaf's tests
     def ev(J, L, H, s_alone) -> tuple[list[Any], Any]:
-        bk = ArbBackend(len(L))
+        bk = SoundIntervalBackend(len(L))
         outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if s_alone else None)
-        outs = [np.broadcast_to(o, (len(L),) + o.shape[1:]) for o in outs]  # an output constant in the box
+        shape = [(len(L),) + o.lo.shape[1:] for o in outs]  # an output constant in the box has a batch of 1
+        outs = [to_arb(np.broadcast_to(o.lo, s), np.broadcast_to(o.hi, s)) for o, s in zip(outs, shape)]
         return (outs + [None]) if s_alone else outs, bk.invalid
 
     Z2 = np.vstack([p_hat, p_hat])
@@ -190,6 +200,8 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor):
     for t in range(K):
         if bad[t]:
             continue
+        if time.perf_counter() > deadline:  # a hard deadline: the leaves not reached stay unproven
+            break
         res = _leaf(D, t, kinds[t], A2, C, k1_floor)
         if res is None:
             continue
