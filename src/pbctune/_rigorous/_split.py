@@ -55,7 +55,7 @@ from ._interval import IntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_upper_interval, psd_scaled
 from ._split_arb import LAM_SHARE, _lower_matrix, _mask_value, confirm_chunk
-from ._split_forms import block_form, mv_pgrad, mv_value, one_p_form, split_score
+from ._split_forms import _box_lower, _row_scaled, block_form, mv_pgrad, mv_value, one_p_form, split_score
 
 __all__ = ["SplitProver"]
 
@@ -128,6 +128,36 @@ class SplitProver:
         res = [_bounds(bk, v) for v in outs]
         return (res + [None]) if s_only else res, np.asarray(bk.invalid)
 
+    def _drop(self, E, bad):
+        """Boxes on which ``S > c`` for every ``p`` of the region (`_box_lower` with the proven share of ``A``)."""
+        lam = E["lamA"]
+        ok_A = np.isfinite(lam) & (lam > 0)
+        lam_s = np.where(ok_A, LAM_SHARE * lam, 1.0)
+        hp = np.broadcast_to(self.hp, (len(lam), self.n))
+        return ok_A & (_box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, hp) > self.level) & ~bad
+
+    def _hessians(self, L, H, K, bk_cls):
+        """``J2`` on `enclose`'s rows: S's and Sd's Hessians on the box rows (``0..K``) and the hull rows
+        (``2K..``), S's alone on ``B x P0`` (``K..2K``: only the p bounds' ``A`` reads them; Sd's are NaN there).
+
+        S's Hessian alone costs about an eighth of both (PERA S1): a fifth of `enclose` is saved.
+        """
+        both = np.r_[0:K, 2 * K : len(L)]
+        (HSa, HSda), bad_a = self._eval(self.base.J2, L[both], H[both], bk_cls)
+        (HSb, _), bad_b = self._eval(self.base.J2, L[K : 2 * K], H[K : 2 * K], bk_cls, True)
+        bad = np.zeros(len(L), bool)
+        bad[both], bad[K : 2 * K] = bad_a, bad_b
+        out = []
+        for parts in ((HSa, HSb), (HSda, None)):
+            a = parts[0]
+            lo = np.full((len(L),) + a[0].shape[1:], np.nan)
+            hi = lo.copy()
+            lo[both], hi[both] = a
+            if parts[1] is not None:
+                lo[K : 2 * K], hi[K : 2 * K] = parts[1]
+            out.append((lo, hi))
+        return out, bad
+
     def is_near(self, lo, hi):
         w = np.max((hi - lo) / self.hq, axis=1)
         dist = np.max(np.maximum(0.0, np.maximum(lo, -hi)) / self.hq, axis=1)
@@ -178,7 +208,7 @@ class SplitProver:
             np.vstack([p_hat, Ulo, p_hat[ni]]),
             np.vstack([p_hat, Uhi, p_hat[ni]]),
         )
-        (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls, faces)
+        (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls, True) if faces else self._hessians(L2, H2, K, bk_cls)
         bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K]
         bad_hull = np.zeros(K, bool)
         bad_hull[ni] = bad2[2 * K :]
@@ -215,9 +245,8 @@ class SplitProver:
         ok_A = np.isfinite(lam) & (lam > 0)
         lam_s = np.where(ok_A, LAM_SHARE * lam, 1.0)  # the share arb proves
         radic = 2 * (self.level - E["s0"][0]) + beta2 / lam_s
-        drop = ok_A & (_box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, hp) > self.level) & ~bad
-        E["drop"] = drop
         E["lamA"] = lam
+        E["drop"] = drop = self._drop(E, bad)
         if faces:
             return E
         if P is None:
@@ -503,11 +532,6 @@ class SplitProver:
         return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor, deadline)
 
 
-def _row_scaled(x):
-    """Each row of ``x >= 0`` divided by its maximum (rows of zeros stay zero)."""
-    return x / np.maximum(np.max(x, axis=1, keepdims=True), 1e-300)
-
-
 def _tau_search(M, Mc, scale):
     """Per box, the first multiplier ``tau = f scale`` (``f`` in `TAU_GRID`) with ``-(M + tau Mc)`` proven PSD, or NaN."""
     tau = np.full(len(scale), np.nan)
@@ -519,13 +543,6 @@ def _tau_search(M, Mc, scale):
         ok_t = psd_scaled(*_neg(M[0] + t_[:, None, None] * Mc[0], M[1] + t_[:, None, None] * Mc[1]))
         tau = np.where(todo & ok_t, t_, tau)
     return tau
-
-
-def _box_lower(s0_lo, babs, lam, h):
-    """Lower bound of ``s0 + b^T p + (1/2) lam |p|^2`` over ``|p_i| <= h_i``, ``|b_i| <= babs_i`` (float)."""
-    inner = babs <= lam[:, None] * h
-    g = np.where(inner, -(babs**2) / (2 * lam[:, None]), 0.5 * lam[:, None] * h**2 - babs * h)
-    return s0_lo + np.sum(g, axis=1)
 
 
 class _Unsplittable(Exception):

@@ -75,3 +75,15 @@ def one_p_form(a, b, Cpp, idx):
         M[:, 1:, 1:] = 0.5 * Cpp[k][idx]
         out.append(M)
     return out[0], out[1]
+
+
+def _row_scaled(x):
+    """Each row of ``x >= 0`` divided by its maximum (rows of zeros stay zero)."""
+    return x / np.maximum(np.max(x, axis=1, keepdims=True), 1e-300)
+
+
+def _box_lower(s0_lo, babs, lam, h):
+    """Lower bound of ``s0 + b^T p + (1/2) lam |p|^2`` over ``|p_i| <= h_i``, ``|b_i| <= babs_i`` (float)."""
+    inner = babs <= lam[:, None] * h
+    g = np.where(inner, -(babs**2) / (2 * lam[:, None]), 0.5 * lam[:, None] * h**2 - babs * h)
+    return s0_lo + np.sum(g, axis=1)
