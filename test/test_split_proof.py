@@ -205,3 +205,29 @@ def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_canno
     tree.E["shifted"][:] = False
     res0 = pr.confirm_tree(tree, sc["kinds"][shifted], alpha, level, sess.k1_floor)
     assert not np.any(res0["ok"])
+
+
+def test_enclose_takes_the_p_bounds_hessian_from_S_alone(pend):
+    """`SplitProver._hessians`: S's Hessians on every row and Sd's on the box and hull rows are those of the whole
+    program, bit for bit; on B x P0 (rows K..2K, read only by the p bounds' A) Sd's are not enclosed (NaN)."""
+    from pbctune._rigorous import IntervalBackend
+
+    cl, fam, region = pend
+    sess = _session(cl, (fam, [EPS]), region, LEVEL, None, 10**6, 0, "split")
+    pr = sess.pr
+    assert isinstance(pr, SplitProver)
+    rng = np.random.default_rng(5)
+    K, hq, hp = 7, pr.hq, pr.hp
+    c = rng.uniform(-0.8, 0.8, size=(K, 1)) * hq
+    lo, hi = c - 0.05 * hq, c + 0.05 * hq
+    z = np.zeros((K, 1))
+    L = np.vstack([np.hstack([lo, z]), np.hstack([lo, -hp + z]), np.hstack([np.minimum(lo[:3], 0), z[:3]])])
+    H = np.vstack([np.hstack([hi, z]), np.hstack([hi, hp + z]), np.hstack([np.maximum(hi[:3], 0), z[:3]])])
+    (HS_all, HSd_all), bad_all = pr._eval(pr.base.J2, L, H, IntervalBackend)
+    (HS, HSd), bad = pr._hessians(L, H, K, IntervalBackend)
+    both = np.r_[0:K, 2 * K : len(L)]
+    for k in (0, 1):
+        assert np.array_equal(HS[k], HS_all[k])
+        assert np.array_equal(HSd[k][both], HSd_all[k][both])
+        assert np.all(np.isnan(HSd[k][K : 2 * K]))
+    assert not bad.any() and not bad_all.any()

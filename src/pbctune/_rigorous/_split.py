@@ -140,7 +140,7 @@ class SplitProver:
         """``J2`` on `enclose`'s rows: S's and Sd's Hessians on the box rows (``0..K``) and the hull rows
         (``2K..``), S's alone on ``B x P0`` (``K..2K``: only the p bounds' ``A`` reads them; Sd's are NaN there).
 
-        S's Hessian alone costs about an eighth of both (PERA S1): a fifth of `enclose` is saved.
+        S's Hessian alone costs about an eighth of both: on PERA S1's decrease boxes `enclose` is 1.12-1.16x faster.
         """
         both = np.r_[0:K, 2 * K : len(L)]
         (HSa, HSda), bad_a = self._eval(self.base.J2, L[both], H[both], bk_cls)
