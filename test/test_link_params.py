@@ -192,11 +192,34 @@ def test_builder_at_the_nominal_values_gives_the_nominal_loop():
     assert np.abs(q_eq2 - np.array([0.3, 0.2])).max() > 1e-4  # (21) compensates the nominal gravity at q* only
 
 
-def test_cli_certify_a_urdf_with_a_link_mass_range(tmp_path, capsys):
+def _link_mass_argv(tmp_path):
     path = tmp_path / "arm.urdf"
     path.write_text(_arm_urdf())
     argv = ["certify", "--urdf", str(path), "--param", "link2.mass=0.8:1.1", "--q-star", "0.3,0.2"]
-    argv += ["--kp", "20,15", "--ki", "60,40", "--json", "--no-simulate", "--no-optimize", "--samples", "256"]
+    return path, argv + [
+        "--kp",
+        "20,15",
+        "--ki",
+        "60,40",
+        "--json",
+        "--no-simulate",
+        "--no-optimize",
+        "--samples",
+        "256",
+    ]
+
+
+def test_cli_refuses_a_urdf_parameter_it_cannot_name(tmp_path, capsys):
+    _, argv = _link_mass_argv(tmp_path)
+    assert cli.main(argv[:3] + ["--param", "link2.weight=1:2", "--json"]) == 2
+    assert "expected LINK.KIND" in capsys.readouterr().err
+    assert cli.main(argv[:3] + ["--param", "m2=1:2", "--json"]) == 2
+    assert "link inertials LINK.KIND" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # compiles the robust certificate's programs of a new URDF arm: about 40-50 s on 2 cores
+def test_cli_certify_a_urdf_with_a_link_mass_range(tmp_path, capsys):
+    path, argv = _link_mass_argv(tmp_path)
     assert cli.main(argv) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["parameter_box"]["link2.mass"] == {"lo": 0.8, "hi": 1.1, "nominal": 0.9}
@@ -210,7 +233,3 @@ def test_cli_certify_a_urdf_with_a_link_mass_range(tmp_path, capsys):
     assert min(grid) >= d["certified_rate"]
     assert d["worst_true_local_rate"] <= min(grid) * (1 + 1e-9)
     assert d["worst_steady_state_error"] > 0  # (35) compensates the nominal gravity: other masses move q_eq
-    assert cli.main(argv[:3] + ["--param", "link2.weight=1:2", "--json"]) == 2
-    assert "expected LINK.KIND" in capsys.readouterr().err
-    assert cli.main(argv[:3] + ["--param", "m2=1:2", "--json"]) == 2
-    assert "link inertials LINK.KIND" in capsys.readouterr().err
