@@ -5,7 +5,8 @@ Run ``python benchmarks/interpreter.py [--cases pendulum,iwp,pera_S1] [--boxes 8
 For each case (the closed loops of ``benchmarks/prove.py``) this builds the prover's programs (values,
 gradients and Hessians of ``S`` and ``Sdot``: ``J0``, ``J1``, ``J2``) and times, best of ``--repeats``,
 their enclosures on ``K`` random boxes by the numpy interval backend (the screen's arithmetic) and, for the
-smallest ``K``, by arb (the arithmetic that decides). The baseline, measured in the same run, is the
+smallest ``K``, by the arithmetics that decide: numpy intervals with arb's elementary functions (the split
+prover's re-proof) and arb (the full prover's). The baseline, measured in the same run, is the
 compiled float evaluation of the same program at ``K`` points (``jax.jit`` of ``vmap``): the ratio
 ``interval / float`` is the interpreter's cost over plain evaluation. The machine's load is printed before
 and after.
@@ -47,6 +48,7 @@ def main() -> None:
     from pbctune._certify._proof_result import claim_of
     from pbctune._rigorous._arb import ArbBackend
     from pbctune._rigorous._interval import IntervalBackend
+    from pbctune._rigorous._interval_sound import SoundIntervalBackend
     from pbctune._rigorous._jaxpr import evaluate
     from prove import cases
 
@@ -71,8 +73,8 @@ def main() -> None:
                 c = rng.uniform(-0.5, 0.5, (K, pr.d)) * pr.h
                 lo, hi = c - 0.01 * pr.h, c + 0.01 * pr.h
 
-                def interval(lo=lo, hi=hi, J=J, K=K):
-                    bk = IntervalBackend(K)
+                def interval(lo=lo, hi=hi, J=J, K=K, B=IntervalBackend):
+                    bk = B(K)
                     evaluate(J, bk, [bk.from_bounds(lo, hi), bk.exact(pr.theta)])
 
                 def point(c=c, f=f):
@@ -83,13 +85,9 @@ def main() -> None:
                 line = f"{name:10s} {part} ({neq:5d} eqns) K={K:4d}: interval {t_iv * 1e3:8.1f} ms"
                 line += f"  float {t_pt * 1e3:7.2f} ms  interval/float {t_iv / t_pt:8.0f}x"
                 if K == sizes[0]:
-
-                    def arb(lo=lo, hi=hi, J=J, K=K):
-                        bk = ArbBackend(K)
-                        evaluate(J, bk, [bk.from_bounds(lo, hi), bk.exact(pr.theta)])
-
-                    t_arb = _best(arb, max(1, args.repeats // 2))
-                    line += f"  arb {t_arb * 1e3:8.1f} ms ({t_arb / t_iv:5.1f}x interval)"
+                    for label, B in (("sound", SoundIntervalBackend), ("arb", ArbBackend)):
+                        t_b = _best(lambda B=B, i=interval: i(B=B), max(1, args.repeats // 2))
+                        line += f"  {label} {t_b * 1e3:8.1f} ms ({t_b / t_iv:5.1f}x interval)"
                 print(line, flush=True)
     print(_load())
 

@@ -196,17 +196,8 @@ def _link_mass_argv(tmp_path):
     path = tmp_path / "arm.urdf"
     path.write_text(_arm_urdf())
     argv = ["certify", "--urdf", str(path), "--param", "link2.mass=0.8:1.1", "--q-star", "0.3,0.2"]
-    return path, argv + [
-        "--kp",
-        "20,15",
-        "--ki",
-        "60,40",
-        "--json",
-        "--no-simulate",
-        "--no-optimize",
-        "--samples",
-        "256",
-    ]
+    argv += ["--kp", "20,15", "--ki", "60,40", "--json", "--no-simulate", "--no-optimize", "--samples", "256"]
+    return path, argv
 
 
 def test_cli_refuses_a_urdf_parameter_it_cannot_name(tmp_path, capsys):

@@ -128,14 +128,6 @@ class SplitProver:
         res = [_bounds(bk, v) for v in outs]
         return (res + [None]) if s_only else res, np.asarray(bk.invalid)
 
-    def _drop(self, E, bad):
-        """Boxes on which ``S > c`` for every ``p`` of the region (`_box_lower` with the proven share of ``A``)."""
-        lam = E["lamA"]
-        ok_A = np.isfinite(lam) & (lam > 0)
-        lam_s = np.where(ok_A, LAM_SHARE * lam, 1.0)
-        hp = np.broadcast_to(self.hp, (len(lam), self.n))
-        return ok_A & (_box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, hp) > self.level) & ~bad
-
     def _hessians(self, L, H, K, bk_cls):
         """``J2`` on `enclose`'s rows: S's and Sd's Hessians on the box rows (``0..K``) and the hull rows
         (``2K..``), S's alone on ``B x P0`` (``K..2K``: only the p bounds' ``A`` reads them; Sd's are NaN there).
@@ -147,16 +139,16 @@ class SplitProver:
         (HSb, _), bad_b = self._eval(self.base.J2, L[K : 2 * K], H[K : 2 * K], bk_cls, True)
         bad = np.zeros(len(L), bool)
         bad[both], bad[K : 2 * K] = bad_a, bad_b
-        out = []
-        for parts in ((HSa, HSb), (HSda, None)):
-            a = parts[0]
-            lo = np.full((len(L),) + a[0].shape[1:], np.nan)
+
+        def rows(on_both, on_reg):  # bounds on every row of L (NaN where not enclosed)
+            lo = np.full((len(L),) + on_both[0].shape[1:], np.nan)
             hi = lo.copy()
-            lo[both], hi[both] = a
-            if parts[1] is not None:
-                lo[K : 2 * K], hi[K : 2 * K] = parts[1]
-            out.append((lo, hi))
-        return out, bad
+            lo[both], hi[both] = on_both
+            if on_reg is not None:
+                lo[K : 2 * K], hi[K : 2 * K] = on_reg
+            return lo, hi
+
+        return [rows(HSa, HSb), rows(HSda, None)], bad
 
     def is_near(self, lo, hi):
         w = np.max((hi - lo) / self.hq, axis=1)
@@ -245,8 +237,9 @@ class SplitProver:
         ok_A = np.isfinite(lam) & (lam > 0)
         lam_s = np.where(ok_A, LAM_SHARE * lam, 1.0)  # the share arb proves
         radic = 2 * (self.level - E["s0"][0]) + beta2 / lam_s
+        drop = ok_A & (_box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, hp) > self.level) & ~bad
+        E["drop"] = drop
         E["lamA"] = lam
-        E["drop"] = drop = self._drop(E, bad)
         if faces:
             return E
         if P is None:
