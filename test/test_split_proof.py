@@ -3,6 +3,8 @@ false claims are refuted, and its p bounds and S-procedure hold on samples."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -231,3 +233,106 @@ def test_enclose_takes_the_p_bounds_hessian_from_S_alone(pend):
         assert np.array_equal(HSd[k][both], HSd_all[k][both])
         assert np.all(np.isnan(HSd[k][K : 2 * K]))
     assert not bad.any() and not bad_all.any()
+
+
+def _face_minimum(pr):
+    """The least ``S`` on the faces of the region (float; Nelder-Mead on each face from its model's minimizer)."""
+    from scipy.optimize import minimize
+
+    from pbctune._certify._proof import _model_face_minima
+
+    h, best = pr.h, np.inf
+    for k, z0 in enumerate(_model_face_minima(pr.hess0[0], h)):
+        j, s = k // 2, z0[k // 2]
+
+        def f(u, j=j, s=s):
+            z = np.clip(u, -h, h)
+            z[j] = s
+            return float(np.asarray(pr.point(z[None], pr.theta)[0])[0])
+
+        res = minimize(f, z0, method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
+        best = min(best, res.fun)
+    return best
+
+
+def test_faces_of_a_touching_set_are_proven_just_below_the_least_S_and_refuted_above(pelican_session):
+    """A certificate's level is the least ``S`` on the region's faces, so its set touches a face: with each face
+    box's forms taken around the minimizer in the free momenta (`SplitProver._newton_p`), (a) is proven 1e-6 below
+    that minimum, re-proven in arb, and refuted (a witness on a face with ``S <= c``) 1e-5 above it."""
+    cl, fam, region, _, _ = pelican_session
+    probe = _session(cl, (fam, [0.0103107]), region, 1.0, None, 10**6, 0, "split")
+    smin = _face_minimum(probe.pr)
+    below = _session(cl, (fam, [0.0103107]), region, smin * (1 - 1e-6), None, 10**6, 0, "split")
+    st, w = below.prove_faces(time.perf_counter() + 60)
+    assert st == "proven", (st, w)
+    above = _session(cl, (fam, [0.0103107]), region, smin * (1 + 1e-5), None, 10**6, 0, "split")
+    st, w = above.prove_faces(time.perf_counter() + 60)
+    assert st == "refuted" and w is not None and w["S"] <= above.level
+    assert np.any(np.abs(w["z"]) >= above.pr.h * (1 - 1e-12))  # on a face
+
+
+def test_face_forms_around_the_momentum_minimizer_enclose_S_and_drop_soundly(pelican_session):
+    """On random boxes of every face with random base momenta: ``S``'s value and p-gradient enclosures at the base
+    point hold at sampled ``e``; the next base point zeroes ``S``'s free p-gradient at the midpoint (``S`` is
+    quadratic in ``p``); and a dropped box holds no sampled point of its face with ``S <= c``."""
+    import jax
+
+    from pbctune._certify._proof import _model_functions
+
+    cl, fam, region, _, _ = pelican_session
+    level = 0.03  # three times the faces' least S: boxes of every face hold points of the set, others drop
+    pr = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split").pr
+    n, hq, hp = pr.n, pr.hq, pr.hp
+    S_fn, _ = _model_functions(cl, fam, region.coordinates)
+    th = np.array([0.0103107])
+    gS = jax.jit(jax.vmap(jax.grad(S_fn), in_axes=(0, None)))
+    rng = np.random.default_rng(11)
+    K = 64
+    fj = rng.integers(0, 2 * n, size=K)
+    fs = rng.choice([-1.0, 1.0], size=K)
+    c = rng.uniform(-1, 1, size=(K, n)) * hq
+    w = rng.uniform(0.01, 0.2, size=(K, n)) * hq
+    lo, hi = np.clip(c - w, -hq, hq), np.clip(c + w, -hq, hq)
+    q = np.nonzero(fj < n)[0]
+    lo[q, fj[q]] = hi[q, fj[q]] = fs[q] * hq[fj[q]]
+    start = rng.choice([-0.95, 0.95], size=(K, n)) * hp  # base points far from 0
+    E = pr.enclose(lo, hi, fj, fs, p_start=start)
+    p_hat, free = pr._faces_setup(K, fj, fs, start)
+    assert np.array_equal(E["p_hat"], p_hat) and np.all(E["p_hat"][free] == start[free])
+    # on small boxes (where the interval Hessian's midpoint is the midpoint's Hessian to 1e-4) the step lands on
+    # the minimizer: the free p-gradient there is 1e-6 of the one at the base point, where no coordinate is clipped
+    r = 1e-4 * hq
+    slo, shi = np.clip(c - r, -hq, hq), np.clip(c + r, -hq, hq)
+    small = pr.enclose(np.where(lo == hi, lo, slo), np.where(lo == hi, hi, shi), fj, fs, p_start=start)
+    g0 = np.asarray(gS(np.hstack([small["m"], p_hat]), th))[:, n:]
+    g1 = np.asarray(gS(np.hstack([small["m"], small["p_next"]]), th))[:, n:]
+    inner = np.all(~free | (np.abs(small["p_next"]) < hp), axis=1)
+    assert inner.sum() >= K // 4
+    for k in np.nonzero(inner)[0]:
+        assert np.all(np.abs(g1[k, free[k]]) <= 1e-6 * np.abs(g0[k, free[k]]).max() + 1e-15), k
+    inside = np.zeros(K, bool)
+    for k in range(K):
+        e = rng.uniform(lo[k], hi[k], size=(300, n))
+        Z = np.hstack([e, np.broadcast_to(p_hat[k], e.shape)])
+        S, _ = (np.asarray(a) for a in pr.point(Z, th))
+        g = np.asarray(gS(Z, th))[:, n:]
+        tol = 1e-12 * max(1.0, np.abs(S).max())
+        assert np.all((E["s0"][0][k] - tol <= S) & (S <= E["s0"][1][k] + tol))
+        gt = 1e-12 * max(1.0, np.abs(g).max())
+        assert np.all((E["bS"][0][k][free[k]] - gt <= g[:, free[k]]) & (g[:, free[k]] <= E["bS"][1][k][free[k]] + gt))
+        # the drop test's lower bound holds on the whole face box (free momenta over the region, which reach
+        # farther from a base point off 0 than from 0), with the extremes of the free momenta among the samples
+        p = np.where(free[k], rng.uniform(-1, 1, size=(300, n)) * hp, p_hat[k])
+        p[:8] = np.where(free[k], rng.choice([-1.0, 1.0], size=(8, n)) * hp, p_hat[k])
+        S2, _ = (np.asarray(a) for a in pr.point(np.hstack([e, p]), th))
+        assert S2.min() >= E["S_lower"][k] - tol, k
+        inside[k] = S2.min() <= level
+        if E["drop"][k]:
+            assert not inside[k]
+    assert E["drop"].any() and inside.any()
+    # arb re-proves the dropped boxes, and refuses to drop any box holding a sampled point with S <= c
+    from pbctune._rigorous._split import _STree
+
+    tree = _STree(lo, hi, np.zeros(K, int), E, True)
+    res = pr.confirm_tree(tree, np.full(K, "drop"), 0.0, level, 0.0)
+    assert np.all(res["ok"][E["drop"]]) and not np.any(res["ok"][inside])

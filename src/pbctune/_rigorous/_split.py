@@ -36,7 +36,12 @@ same form ``M_S`` of ``S``, ``-(M_V + tau M_{c-S})`` positive semidefinite for a
 
 *faces of B0*: boxes of each face, ``e_j = +-h_j`` (``p`` free in ``P0``) or ``p_i = +-h_i``
 (``e`` in the box, the other ``p`` free), must be dropped, with the lower bound above taken around the
-face's base point. Every matrix test is Jacobi-scaled by powers of two (`psd_scaled`).
+face's base point ``p_hat``: the face's value in its fixed coordinate, and in the free ones the minimizer of
+``S``'s quadratic model in ``p`` at the parent box's midpoint (`newton_p`), over ``|p_i - p_hat_i| <= h_i +
+|p_hat_i|`` (`face_reach`). A certificate's set touches a face (its level is the least ``S`` there), and around
+``p = 0`` the bound lost to first order in the box's width where ``p`` of the touching point is not 0: the
+inertia-wheel pendulum's faces 1 % below that level took 7,802 boxes to depth 28 around ``p = 0``, 464 around
+the minimizer, and 1e-6 below it 1,340. Every matrix test is Jacobi-scaled by powers of two (`psd_scaled`).
 
 The screen runs on float bounds of numpy intervals (`IntervalBackend`);
 `SplitProver.confirm_tree` re-proves every leaf (`pbctune._rigorous._split_arb`), which alone decides.
@@ -55,7 +60,17 @@ from ._interval import IntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_upper_interval, psd_scaled
 from ._split_arb import LAM_SHARE, _lower_matrix, _mask_value, confirm_chunk
-from ._split_forms import _box_lower, _row_scaled, block_form, mv_pgrad, mv_value, one_p_form, split_score
+from ._split_forms import (
+    _box_lower,
+    _row_scaled,
+    block_form,
+    face_reach,
+    mv_pgrad,
+    mv_value,
+    newton_p,
+    one_p_form,
+    split_score,
+)
 
 __all__ = ["SplitProver"]
 
@@ -158,10 +173,11 @@ class SplitProver:
     def _full(self, elo, ehi, plo, phi):
         return np.hstack([elo, plo]), np.hstack([ehi, phi])
 
-    def _faces_setup(self, K, fj, fs):
-        """``p_hat`` (the p of each box's base point), ``free`` (the p coordinates not fixed by a face)."""
+    def _faces_setup(self, K, fj, fs, p_start=None):
+        """``p_hat`` (the p of each box's base point: ``p_start``, or 0, in the free coordinates), ``free`` (the
+        p coordinates not fixed by a face)."""
         n = self.n
-        p_hat = np.zeros((K, n))
+        p_hat = np.zeros((K, n)) if p_start is None else np.array(p_start, float)
         free = np.ones((K, n), bool)
         if fj is not None:
             k = np.nonzero(fj >= n)[0]
@@ -170,11 +186,12 @@ class SplitProver:
             free[k, i] = False
         return p_hat, free
 
-    def enclose(self, lo, hi, fj=None, fs=None, *, bk_cls=IntervalBackend, P=None) -> dict:
+    def enclose(self, lo, hi, fj=None, fs=None, *, bk_cls=IntervalBackend, P=None, p_start=None) -> dict:
         """Enclosures of the forms on boxes ``[lo, hi]`` (K, n) of ``e`` (float bounds; the screen's data).
 
         ``fj``, ``fs`` (K,): for boxes of faces of ``B0``, the fixed coordinate (``0..2n-1``) and its sign;
-        a ``p`` face fixes ``p_{fj-n} = fs h``. ``P`` (K, n), if given, replaces the p bounds derived here.
+        a ``p`` face fixes ``p_{fj-n} = fs h``; their forms are taken around ``p_start`` (K, n) in the free
+        p coordinates (0 if not given). ``P`` (K, n), if given, replaces the p bounds derived here.
         """
         n, K = self.n, len(lo)
         faces = fj is not None
@@ -182,7 +199,7 @@ class SplitProver:
         r = np.nextafter(np.maximum(hi - m, m - lo), np.inf)
         near = np.zeros(K, bool) if faces else self.is_near(lo, hi)
         hp = np.broadcast_to(self.hp, (K, n))
-        p_hat, free = self._faces_setup(K, fj, fs)
+        p_hat, free = self._faces_setup(K, fj, fs, p_start if faces else None)
         Ulo, Uhi = np.where(free, -hp, p_hat), np.where(free, hp, p_hat)
         P2 = np.vstack([p_hat, p_hat])
         # the faces' test (drop) needs S alone: Sd, the costlier half of every program, is not evaluated there
@@ -237,10 +254,15 @@ class SplitProver:
         ok_A = np.isfinite(lam) & (lam > 0)
         lam_s = np.where(ok_A, LAM_SHARE * lam, 1.0)  # the share arb proves
         radic = 2 * (self.level - E["s0"][0]) + beta2 / lam_s
-        drop = ok_A & (_box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, hp) > self.level) & ~bad
+        reach = face_reach(p_hat, free, self.hp) if faces else hp
+        E["S_lower"] = np.where(ok_A, _box_lower(E["s0"][0], _absmax(*E["bS"]), lam_s, reach), -np.inf)
+        drop = (E["S_lower"] > self.level) & ~bad
         E["drop"] = drop
         E["lamA"] = lam
         if faces:
+            g_mid = 0.5 * (gS[0][K:, n:] + gS[1][K:, n:])
+            H_mid = 0.5 * (HS[0][reg, n:, n:] + HS[1][reg, n:, n:])
+            E["p_hat"], E["p_next"] = p_hat, newton_p(g_mid, H_mid, p_hat, free, self.hp)
             return E
         if P is None:
             Ainv = np.linalg.inv(np.where(ok_A[:, None, None], A, np.eye(n)))
@@ -426,7 +448,7 @@ class SplitProver:
             if tree.faces:
                 fj = tree.E["fj"][parent][sl]
                 fs = tree.E["fs"][parent][sl]
-                E = self.enclose(lo2[sl], hi2[sl], fj, fs)
+                E = self.enclose(lo2[sl], hi2[sl], fj, fs, p_start=tree.E["p_next"][parent][sl])
             else:
                 E = self.enclose(lo2[sl], hi2[sl])
             parts.append(_STree(lo2[sl], hi2[sl], d2[sl], E, tree.faces))
@@ -438,11 +460,8 @@ class SplitProver:
         """States to check as witnesses: each failing box's centre with ``p = 0`` and with the model's worst ``p``."""
         E = tree.E
         m = E["m"][bad]
-        if tree.faces:  # on the face: p_hat, and p_hat moved to the minimum of S's model in the free coordinates
-            p_hat, free = self._faces_setup(len(bad), E["fj"][bad], E["fs"][bad])
-            bS = 0.5 * (E["bS"][0][bad] + E["bS"][1][bad])
-            lam = np.where(E["lamA"][bad] > 0, E["lamA"][bad], 1.0)[:, None]
-            return np.vstack([np.hstack([m, p_hat]), np.hstack([m, np.where(free, p_hat - bS / lam, p_hat)])])
+        if tree.faces:  # on the face: p_hat, and the minimizer of S's model in the free p coordinates
+            return np.vstack([np.hstack([m, E["p_hat"][bad]]), np.hstack([m, E["p_next"][bad]])])
         P = E["P"][bad]
         b = 0.5 * (E["bSd"][0][bad] + E["bSd"][1][bad])
         pts = [np.hstack([m, np.zeros_like(m)])]

@@ -25,6 +25,7 @@ from ._bnb import _prove_lower
 from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
+from ._split_forms import face_reach
 
 __all__ = ["confirm_chunk", "LAM_SHARE"]
 
@@ -124,7 +125,7 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
     faces = tree.faces
     hp = np.broadcast_to(pr.hp, (K, n))
     if faces:
-        p_hat, free = pr._faces_setup(K, tree.E["fj"][idx], tree.E["fs"][idx])
+        p_hat, free = pr._faces_setup(K, tree.E["fj"][idx], tree.E["fs"][idx], tree.E["p_hat"][idx])
         P = hp
     else:
         p_hat, free = pr._faces_setup(K, None, None)
@@ -187,6 +188,7 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
         hi=hi,
         P=P,
         hp=hp,
+        reach=face_reach(p_hat, free, pr.hp) if faces else hp,  # |p - p_hat| over the region: the drop test's range
         free=free,
         K=K,
         n=n,
@@ -294,7 +296,7 @@ def _leaf(D, t, kind, A2, C, k1_floor):
         return None
     radic = arb(2) * (C - s0) + beta2 / arb(lamA)
     if kind == "drop" or faces:
-        return (bool(_box_lower_arb(s0, babs, arb(lamA), hp[t]) > C), None, None)
+        return (bool(_box_lower_arb(s0, babs, arb(lamA), D.reach[t]) > C), None, None)
     assert not D.s_only  # a decrease test: Sd was evaluated
     if not (radic.upper() >= 0):  # the p bound's ellipsoid is empty: no point of {S <= c} over B
         return (bool(radic < 0), None, None)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["WIDTH_WEIGHT", "block_form", "mv_pgrad", "mv_value", "one_p_form", "split_score"]
+__all__ = ["WIDTH_WEIGHT", "block_form", "face_reach", "mv_pgrad", "mv_value", "newton_p", "one_p_form", "split_score"]
 
 
 def _absmax(lo, hi):
@@ -87,3 +87,29 @@ def _box_lower(s0_lo, babs, lam, h):
     inner = babs <= lam[:, None] * h
     g = np.where(inner, -(babs**2) / (2 * lam[:, None]), 0.5 * lam[:, None] * h**2 - babs * h)
     return s0_lo + np.sum(g, axis=1)
+
+
+def face_reach(p_hat, free, hp):
+    """Bounds on ``|p_i - p_hat_i|`` over ``|p_i| <= h_i`` in the free coordinates (rounded up; 0 elsewhere
+    does not matter: the p gradient is 0 there)."""
+    return np.where(free, np.nextafter(hp + np.abs(p_hat), np.inf), hp)
+
+
+def newton_p(g_mid, H_mid, p_hat, free, hp):
+    """The minimizer in the free p coordinates of the quadratic model of ``S`` at a box's midpoint: the next
+    base point of a face's boxes (`SplitProver.split`); the region's p box clips it, and a failed step keeps ``p_hat``.
+
+    ``S`` is quadratic in ``p`` (``H = p^T M_d^-1 p / 2``, ``C`` linear in ``p``), so the step is that
+    minimizer for the midpoint itself, and near the least ``S`` of a face the drop test's enclosures,
+    taken around it, lose only to second order in the box's width.
+    """
+    n = p_hat.shape[1]
+    both = free[:, :, None] & free[:, None, :]
+    A = np.where(both, H_mid, np.eye(n)[None])
+    g = np.where(free, g_mid, 0.0)
+    ok = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(g), axis=1)
+    A, g = np.where(ok[:, None, None], A, np.eye(n)[None]), np.where(ok[:, None], g, 0.0)
+    ok &= np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, 1, 2)))[:, 0] > 0
+    step = np.linalg.solve(np.where(ok[:, None, None], A, np.eye(n)[None]), -g[:, :, None])[:, :, 0]
+    nxt = np.clip(p_hat + np.where(ok[:, None] & free, step, 0.0), -hp, hp)
+    return np.where(free, nxt, p_hat)
