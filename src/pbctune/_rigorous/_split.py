@@ -134,6 +134,7 @@ class SplitProver:
         self.point = base.point
         self.check_point = base.check_point
         self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
+        self.leaf_cache: dict = {}  # float enclosures of the leaves arb re-proved (`_split_arb._cached_enclosures`)
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
     def _eval(self, J, lo, hi, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:

@@ -134,39 +134,25 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
     near = kinds == "near"
     m = 0.5 * (lo + hi)
     r = np.nextafter(np.maximum(hi - m, m - lo), np.inf)
-    elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
-    ehi = np.where(near[:, None], np.maximum(hi, 0.0), hi)
 
     # faces and dropped leaves need S alone: Sd, most of every program's cost in arb (J2: 6x), is not evaluated
     s_only = faces or bool(np.all(kinds == "drop"))
 
-    # S's and Sd's outputs, or S's alone (Sd: None), as in the screen: enclosed by numpy intervals with arb's
-    # elementary functions (`SoundIntervalBackend`), then taken into arb balls for the leaf's tests
+    # the forms around p0 (`_shifted_arb`, few leaves) in arb balls, from the same float enclosures
     def ev(J, L, H, s_alone) -> tuple[list[Any], Any]:
-        bk = SoundIntervalBackend(len(L))
-        outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if s_alone else None)
-        shape = [(len(L),) + o.lo.shape[1:] for o in outs]  # an output constant in the box has a batch of 1
-        outs = [to_arb(np.broadcast_to(o.lo, s), np.broadcast_to(o.hi, s)) for o, s in zip(outs, shape)]
-        return (outs + [None]) if s_alone else outs, bk.invalid
+        outs, bad_ = _ev_float(pr, J, L, H, s_alone)
+        return [None if o is None else to_arb(*o) for o in outs], bad_
 
-    Z2 = np.vstack([p_hat, p_hat])
-    (S, Sd), b0 = ev(pr.base.J0, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]), s_only)
-    (gS, gSd), b1 = ev(pr.base.J1, np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2]), s_only)
-    # Hessians on B x P0 (S's alone: the p bounds' A), on the box (or, near 0, the hull with 0) at p_hat and,
-    # for the decrease tests, on B x [-P, P]. Faces and drops take the box's at p_hat from B x P0 too (a superset:
-    # no near leaf is S alone): one row of J2 a leaf instead of two, and on PERA S1's faces the same leaves pass.
-    (HS, _), b2 = ev(pr.base.J2, np.hstack([lo, Ulo]), np.hstack([hi, Uhi]), True)
-    if s_only:
-        HS = np.concatenate([HS, HS])
-        HSd = None
-    else:
-        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, -P])])
-        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, P])])
-        (HSb, HSdb), b2b = ev(pr.base.J2, L2, H2, False)
-        HS = np.concatenate([HSb[:K], HS, HSb[K:]])
-        HSd = np.concatenate([HSdb[:K], HSdb[:K], HSdb[K:]])  # rows K..2K (B x P0) of Sd are not used
-        b2 = b2 | b2b.reshape(-1, K).any(axis=0)
-    bad = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2
+    # S's and Sd's outputs, or S's alone (Sd: None), as in the screen: enclosed by numpy intervals with arb's
+    # elementary functions (`SoundIntervalBackend`), then taken into arb balls for the leaf's tests. A leaf's
+    # enclosures do not depend on the rate: each bisection step re-proves mostly the leaves of the last one, and
+    # takes their float enclosures from `pr.leaf_cache` (`_cached_enclosures`)
+    F = _cached_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, faces)
+    S, gS = (to_arb(*_rows(F["S"])), to_arb(*_rows(F["gS"])))
+    Sd, gSd = (None, None) if s_only else (to_arb(*_rows(F["Sd"])), to_arb(*_rows(F["gSd"])))
+    HS = to_arb(*_rows(F["HS"], 2 if s_only else 3))
+    HSd = None if s_only else to_arb(*_rows(F["HSd"]))
+    bad = F["bad"]
     shifted = None
     if not s_only:
         sh = np.asarray(tree.E["shifted"][idx]) & (kinds == "far")
@@ -212,6 +198,87 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
             k1s.append(res[1])
             k2s.append(res[2])
     return ok, k1s, k2s
+
+
+#: leaves whose float enclosures `SplitProver.leaf_cache` keeps (about 3.5 kB each for 3 degrees of freedom)
+LEAF_CACHE_SIZE = 50_000
+
+
+def _ev_float(pr, J, L, H, s_alone):
+    """Float bounds ``[(lo, hi), ...]`` of ``J``'s outputs (S's and Sd's, or S's and None) on the rows of ``[L, H]``
+    by `SoundIntervalBackend`, and the rows flagged invalid."""
+    bk = SoundIntervalBackend(len(L))
+    outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)], outputs=[0] if s_alone else None)
+    res: list = []
+    for o in outs:
+        sh = (len(L),) + o.lo.shape[1:]  # an output constant in the box has a batch of 1
+        res.append((np.broadcast_to(o.lo, sh), np.broadcast_to(o.hi, sh)))
+    return (res + [None]) if s_alone else res, np.asarray(bk.invalid)
+
+
+def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only):
+    """Per-leaf float bounds (leading axis: the leaf) of what `_leaf` reads: ``S``, ``Sd`` at the box and the
+    midpoint (K, 2); their gradients (K, 2, 2n); ``HS`` on the box (near 0: the hull with 0) at ``p_hat``, on
+    B x P0, and on B x [-P, P] (K, 3, 2n, 2n; faces and drops: B x P0 for the first two, a superset, and no
+    third); ``HSd`` on the first and third (the second repeats the first: not read); ``bad`` (K,)."""
+    K = len(lo)
+    elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
+    ehi = np.where(near[:, None], np.maximum(hi, 0.0), hi)
+    Z2 = np.vstack([p_hat, p_hat])
+    L01, H01 = np.hstack([np.vstack([lo, m]), Z2]), np.hstack([np.vstack([hi, m]), Z2])
+    (S, Sd), b0 = _ev_float(pr, pr.base.J0, L01, H01, s_only)
+    (gS, gSd), b1 = _ev_float(pr, pr.base.J1, L01, H01, s_only)
+    (HSr, _), b2 = _ev_float(pr, pr.base.J2, np.hstack([lo, Ulo]), np.hstack([hi, Uhi]), True)
+
+    def per_leaf(v, rows):  # (rows * K, ...) -> (K, rows, ...)
+        return tuple(np.ascontiguousarray(np.swapaxes(a.reshape((rows, K) + a.shape[1:]), 0, 1)) for a in v)
+
+    out: dict[str, Any] = {"S": per_leaf(S, 2), "gS": per_leaf(gS, 2)}
+    if s_only:
+        out["HS"] = tuple(np.stack([a, a], axis=1) for a in HSr)
+    else:
+        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, -P])])
+        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, P])])
+        (HSb, HSdb), b2b = _ev_float(pr, pr.base.J2, L2, H2, False)
+        out["Sd"], out["gSd"] = per_leaf(Sd, 2), per_leaf(gSd, 2)
+        out["HS"] = tuple(np.stack([b[:K], a, b[K:]], axis=1) for a, b in zip(HSr, HSb))
+        out["HSd"] = tuple(np.stack([b[:K], b[:K], b[K:]], axis=1) for b in HSdb)
+        b2 = b2 | b2b.reshape(-1, K).any(axis=0)
+    out["bad"] = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2
+    return out
+
+
+def _cached_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, faces):
+    """`_leaf_enclosures` of the leaves, from ``pr.leaf_cache`` where a leaf was enclosed the same way before."""
+    cache = pr.leaf_cache
+    K = len(lo)
+    keys = [
+        (s_only, faces, bool(near[t]), lo[t].tobytes(), hi[t].tobytes(), (p_hat[t] if faces else P[t]).tobytes())
+        for t in range(K)
+    ]
+    miss = np.array([k not in cache for k in keys], bool)
+    if np.any(miss):
+        i = np.nonzero(miss)[0]
+        new = _leaf_enclosures(pr, lo[i], hi[i], m[i], near[i], p_hat[i], Ulo[i], Uhi[i], P[i], s_only)
+        if len(cache) + len(i) > LEAF_CACHE_SIZE:
+            cache.clear()
+        for j, t in enumerate(i):
+            cache[keys[t]] = {k: (v[j] if k == "bad" else (v[0][j], v[1][j])) for k, v in new.items()}
+    recs = [cache[k] for k in keys]
+    out: dict[str, Any] = {"bad": np.array([rc["bad"] for rc in recs], bool)}
+    for name in recs[0]:
+        if name != "bad":
+            out[name] = tuple(np.stack([rc[name][b] for rc in recs]) for b in (0, 1))
+    return out
+
+
+def _rows(v, rows=None):
+    """(K, R, ...) per-leaf bounds -> the (R * K, ...) row layout `_leaf` indexes (``t``, ``K + t``, ``2K + t``)."""
+    out = []
+    for a in v:
+        a = a if rows is None else a[:, :rows]
+        out.append(np.swapaxes(a, 0, 1).reshape((-1,) + a.shape[2:]))
+    return tuple(out)
 
 
 def _shifted_arb(pr, ev, lo, hi, m, ph, sh):
