@@ -393,7 +393,8 @@ _ELEMENTARY = {
 def test_sound_backend_proves_elementary_functions_at_hard_points(name):
     """`SoundIntervalBackend` takes each elementary function at an interval's ends from arb: the 40-digit value
     lies inside at arguments where libm's error and the argument reduction are hardest (near multiples of
-    pi/2, huge, tiny, subnormal), each point enclosure at most 4 ulps wide; unbounded ends give the limits."""
+    pi/2, huge, tiny, subnormal), each point enclosure at most 4 ulps wide (sin and cos, by `sincos_points` up to
+    2^19: 24); unbounded ends give the limits."""
     fn, ref = _ELEMENTARY[name]
     pi = float(np.pi)
     x = np.array([pi, pi / 2, 2 * pi, 1e22, 1e300, 355.0, 1e-300, 5e-324, 0.3, 0.1, 7.0, 100.0, 700.0, 1e5])
@@ -405,7 +406,8 @@ def test_sound_backend_proves_elementary_functions_at_hard_points(name):
         v = ref(D(float(xi)))
         assert D(float(li)) <= v <= D(float(hi_)), (name, xi, li, hi_, v)
         if np.isfinite(li) and np.isfinite(hi_):
-            assert hi_ <= np.nextafter(np.nextafter(np.nextafter(np.nextafter(li, np.inf), np.inf), np.inf), np.inf)
+            ulps = 24 if name in ("sin", "cos") and abs(xi) <= 2.0**19 else 4
+            assert _ulps_apart(li, hi_) <= ulps, (name, xi, li, hi_)
     # the ends of unbounded intervals: the exact IEEE limits (sin and cos: NaN, which the rule widens to [-1, 1])
     inf = np.array([-np.inf, np.inf])
     lo, hi = bk._fn_bounds(fn, inf if name != "log" else inf[1:])
@@ -415,6 +417,42 @@ def test_sound_backend_proves_elementary_functions_at_hard_points(name):
     else:
         r = getattr(bk, name)(bk.from_bounds(np.array([[-np.inf, 0.1]]), np.array([[0.2, np.inf]])))
         assert r.lo.tolist() == [[-1.0, -1.0]] and r.hi.tolist() == [[1.0, 1.0]]
+
+
+def _ulps_apart(a, b, cap=100):
+    n = 0
+    while a < b and n <= cap:
+        a, n = np.nextafter(a, np.inf), n + 1
+    return n
+
+
+def test_vectorized_sin_cos_enclose_the_true_values():
+    """`sincos_points` (Cody-Waite reduction and Taylor polynomials in numpy intervals): the 60-digit sin and
+    cos lie inside at random arguments and at the floats nearest multiples of pi/2 (and their neighbours), each
+    enclosure at most 24 ulps wide; arguments past 2^19 and non-finite ones are left to arb, and the backend's
+    answer for them still holds."""
+    import mpmath
+
+    from pbctune._rigorous._interval_sound import sincos_points
+
+    rng = np.random.default_rng(17)
+    k = np.arange(-300, 300) * (np.pi / 2)
+    x = np.concatenate(
+        [rng.uniform(-10, 10, 1500), rng.uniform(-5e5, 5e5, 300), k, np.nextafter(k, np.inf), [0.0, 1e-300, 2.0**19]]
+    )
+    s_lo, s_hi, c_lo, c_hi, ok = sincos_points(x)
+    assert ok.all()
+    with mpmath.workprec(200):
+        for i, xi in enumerate(x.tolist()):
+            s, c = mpmath.sin(mpmath.mpf(xi)), mpmath.cos(mpmath.mpf(xi))
+            assert s_lo[i] <= s <= s_hi[i] and c_lo[i] <= c <= c_hi[i], xi
+            assert _ulps_apart(s_lo[i], s_hi[i]) <= 24 and _ulps_apart(c_lo[i], c_hi[i]) <= 24, xi
+    far = np.array([2.0**19 + 1.0, 1e22, np.inf, np.nan])
+    assert not sincos_points(far)[-1].any()
+    lo, hi = SoundIntervalBackend(1)._fn_bounds(np.sin, far[:2])
+    with mpmath.workprec(200):
+        for xi, li, hi_ in zip(far[:2].tolist(), lo, hi):
+            assert li <= mpmath.sin(mpmath.mpf(xi)) <= hi_
 
 
 def test_sound_backend_refuses_a_function_it_cannot_prove():

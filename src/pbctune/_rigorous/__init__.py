@@ -5,7 +5,7 @@ No domain knowledge: this subpackage imports nothing from pbctune but
 builds on it.
 
 * `Interval`, `IntervalBackend`: vectorized numpy intervals, outward rounding (fast path);
-  `SoundIntervalBackend`: the same with arb's elementary functions (the evaluations that decide a proof);
+  `SoundIntervalBackend`: the same with proven elementary functions (the evaluations that decide a proof);
 * `ArbBackend` (python-flint arb balls), `MpmathIVBackend` (mpmath ``iv``): rigorous
   re-confirmation and cross-checks;
 * `evaluate`: a closed jaxpr over enclosures; `UnsupportedPrimitiveError`; `_lapack` adds the rules of

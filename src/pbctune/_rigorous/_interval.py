@@ -290,7 +290,8 @@ class IntervalBackend:
     def _periodic(self, fn, a, x_max, x_min):
         """``fn`` = sin or cos on intervals; ``x_max``/``x_min`` the phases of its maxima/minima."""
         two_pi = 2.0 * np.pi
-        (l0, u0), (l1, u1) = self._fn_bounds(fn, a.lo), self._fn_bounds(fn, a.hi)
+        ends = np.stack(np.broadcast_arrays(a.lo, a.hi))  # both ends in one call of the hook
+        (l0, l1), (u0, u1) = self._fn_bounds(fn, ends)
         lo, hi = np.minimum(l0, l1), np.maximum(u0, u1)
         # a critical point x0 + 2 k pi inside [lo, hi], decided with a margin (including one too many is safe)
         slack = 1e-9 * (1.0 + np.abs(a.lo) + np.abs(a.hi))
