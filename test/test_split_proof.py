@@ -336,3 +336,60 @@ def test_face_forms_around_the_momentum_minimizer_enclose_S_and_drop_soundly(pel
     tree = _STree(lo, hi, np.zeros(K, int), E, True)
     res = pr.confirm_tree(tree, np.full(K, "drop"), 0.0, level, 0.0)
     assert np.all(res["ok"][E["drop"]]) and not np.any(res["ok"][inside])
+
+
+def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
+    """The screen runs on `SoundIntervalBackend`, so the arb re-proof takes each leaf's enclosures from it
+    (`screen_enclosures`): those hold at sampled points (values, gradients, and the Hessians on B x [-P, P]
+    of S and Sd, by autodiff), and the leaves they prove are the leaves a fresh evaluation proves."""
+    import jax
+
+    from pbctune._certify._proof import _model_functions
+    from pbctune._rigorous._split import _STree
+
+    cl, fam, region, level, _ = pelican_session
+    sess = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split")
+    pr = sess.pr
+    alpha = 0.5
+    st, kinds, _ = sess.screen(alpha, time.perf_counter() + 120)
+    assert st == "proven"
+    tree = sess.tree
+    assert "raw_S" in tree.E and "raw_HSd" in tree.E
+    fresh = _STree(tree.lo, tree.hi, tree.depth, {k: v for k, v in tree.E.items() if not k.startswith("raw_")}, False)
+    a = pr.confirm_tree(tree, kinds, alpha, level, sess.k1_floor)
+    b = pr.confirm_tree(fresh, kinds, alpha, level, sess.k1_floor)
+    assert np.array_equal(a["ok"], b["ok"]) and a["ok"].mean() > 0.9
+    n = pr.n
+    S_fn, Sd_fn = _model_functions(cl, fam, region.coordinates)
+    th = np.array([0.0103107])
+    hS = jax.jit(jax.vmap(jax.hessian(S_fn), in_axes=(0, None)))
+    hSd = jax.jit(jax.vmap(jax.hessian(Sd_fn), in_axes=(0, None)))
+    rng = np.random.default_rng(2)
+    for k in rng.choice(np.nonzero(kinds == "far")[0], size=12, replace=False):
+        P = tree.E["P"][k]
+        Z = np.hstack([rng.uniform(tree.lo[k], tree.hi[k], (50, n)), rng.uniform(-P, P, (50, n))])
+        for f, key in ((hS, "raw_HS"), (hSd, "raw_HSd")):
+            H = np.asarray(f(Z, th))
+            lo, hi = tree.E[key][0][k, 2], tree.E[key][1][k, 2]
+            tol = 1e-12 * max(1.0, np.abs(H).max())
+            assert np.all((lo - tol <= H) & (H <= hi + tol)), key
+    # the near test reads the Hessians on the hull of each box with 0: those are the rows a near leaf gets
+    from pbctune._rigorous._split_arb import screen_enclosures
+
+    idx = np.arange(len(kinds))
+    near = kinds == "near"
+    assert near.any()
+    F = screen_enclosures(tree.E, idx, near, False)
+    for key, raw in (("HS", "raw_HS"), ("HSd", "raw_HSd")):
+        for b in (0, 1):
+            assert np.array_equal(F[key][b][near, 0], tree.E[raw][b][near, 3], equal_nan=True)
+            assert np.array_equal(F[key][b][~near, 0], tree.E[raw][b][~near, 0], equal_nan=True)
+            assert np.array_equal(F[key][b][:, 2], tree.E[raw][b][:, 2], equal_nan=True)
+    for k in np.nonzero(near)[0][:8]:
+        t = rng.uniform(0, 1, (50, 1))
+        e = t * rng.uniform(tree.lo[k], tree.hi[k], (50, n))  # points of the segment from 0 into the box
+        Z = np.hstack([e, np.zeros((50, n))])
+        H = np.asarray(hSd(Z, th))
+        lo, hi = tree.E["raw_HSd"][0][k, 3], tree.E["raw_HSd"][1][k, 3]
+        tol = 1e-12 * max(1.0, np.abs(H).max())
+        assert np.all((lo - tol <= H) & (H <= hi + tol))

@@ -43,7 +43,7 @@ face's base point ``p_hat``: the face's value in its fixed coordinate, and in th
 inertia-wheel pendulum's faces 1 % below that level took 7,802 boxes to depth 28 around ``p = 0``, 464 around
 the minimizer, and 1e-6 below it 1,340. Every matrix test is Jacobi-scaled by powers of two (`psd_scaled`).
 
-The screen runs on float bounds of numpy intervals (`IntervalBackend`);
+The screen runs on float bounds of numpy intervals (`SCREEN_BACKEND`);
 `SplitProver.confirm_tree` re-proves every leaf (`pbctune._rigorous._split_arb`), which alone decides.
 """
 
@@ -56,7 +56,7 @@ import numpy as np
 
 from ._arb import arb_precision
 from ._bnb import _join, _take
-from ._interval import IntervalBackend
+from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_upper_interval, psd_scaled
 from ._split_arb import LAM_SHARE, _lower_matrix, _mask_value, confirm_chunk
@@ -65,14 +65,21 @@ from ._split_forms import (
     _row_scaled,
     block_form,
     face_reach,
+    keep_raw,
     mv_pgrad,
     mv_value,
     newton_p,
     one_p_form,
     split_score,
+    tau_search,
 )
 
 __all__ = ["SplitProver"]
+
+#: the screen's interval arithmetic: numpy intervals with proven elementary functions, 1.1-1.3 times the cost of
+#: libm's (`IntervalBackend`), so that the arb re-proof takes each leaf's enclosures from the screen instead of
+#: evaluating its programs again
+SCREEN_BACKEND = SoundIntervalBackend
 
 #: boxes this close to 0 (inf-norm, in units of h) also get the near test, whatever their width
 NEAR_REACH = 0.25
@@ -134,7 +141,6 @@ class SplitProver:
         self.point = base.point
         self.check_point = base.check_point
         self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
-        self.leaf_cache: dict = {}  # float enclosures of the leaves arb re-proved (`_split_arb._cached_enclosures`)
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
     def _eval(self, J, lo, hi, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:
@@ -187,13 +193,16 @@ class SplitProver:
             free[k, i] = False
         return p_hat, free
 
-    def enclose(self, lo, hi, fj=None, fs=None, *, bk_cls=IntervalBackend, P=None, p_start=None) -> dict:
+    def enclose(self, lo, hi, fj=None, fs=None, *, bk_cls=None, P=None, p_start=None) -> dict:
         """Enclosures of the forms on boxes ``[lo, hi]`` (K, n) of ``e`` (float bounds; the screen's data).
 
         ``fj``, ``fs`` (K,): for boxes of faces of ``B0``, the fixed coordinate (``0..2n-1``) and its sign;
         a ``p`` face fixes ``p_{fj-n} = fs h``; their forms are taken around ``p_start`` (K, n) in the free
         p coordinates (0 if not given). ``P`` (K, n), if given, replaces the p bounds derived here.
+        ``bk_cls``: the interval arithmetic (default `SCREEN_BACKEND`); a sound one's enclosures are kept
+        (``E["raw_*"]``) for the arb re-proof of the leaves.
         """
+        bk_cls = bk_cls or SCREEN_BACKEND
         n, K = self.n, len(lo)
         faces = fj is not None
         m = 0.5 * (lo + hi)
@@ -222,12 +231,14 @@ class SplitProver:
         bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K]
         bad_hull = np.zeros(K, bool)
         bad_hull[ni] = bad2[2 * K :]
+        keep = issubclass(bk_cls, SoundIntervalBackend)
+        raw = keep_raw(K, ni, (S, Sd, gS, gSd, HS, HSd), faces) if keep else {}
 
         def sl(v, *ix):
             return v[0][ix], v[1][ix]
 
         box, e_rows, reg = slice(0, K), slice(0, K), slice(K, 2 * K)
-        E: dict = {"m": m, "r": r, "near": near, "bad": bad, "bad_hull": bad_hull}
+        E: dict = {"m": m, "r": r, "near": near, "bad": bad, "bad_hull": bad_hull, **raw}
         if faces:
             E["fj"], E["fs"] = fj, fs
 
@@ -285,6 +296,9 @@ class SplitProver:
             for dst, src in ((CS, HSp), (CSd, HSdp)):
                 dst[0][need], dst[1][need] = src[0][:, n:, n:], src[1][:, n:, n:]
             E["bad"][need] |= badp
+            if keep:  # row 2 of the kept Hessians: B x [-P, P]
+                for key, src in (("raw_HS", HSp), ("raw_HSd", HSdp)):
+                    E[key][0][need, 2], E[key][1][need, 2] = src
         E["CS"], E["CSd"] = CS, CSd
         # the far test's forms around p0 (`shift`): computed by the screen for the boxes that need them
         E["lo"], E["hi"] = lo, hi
@@ -297,7 +311,7 @@ class SplitProver:
         E["h_done"] = np.zeros(K, bool)
         return E
 
-    def shift(self, E, idx, bk_cls=IntervalBackend):
+    def shift(self, E, idx, bk_cls=None):
         """The far test's forms around ``p0`` instead of ``p = 0`` for the boxes ``idx`` (in place, once each):
         ``E["ph"]``, ``E["s0h"]``, ``E["bSh"]``, ``E["sd0h"]``, ``E["bSdh"]``, ``E["bad_h"]``.
 
@@ -307,7 +321,7 @@ class SplitProver:
         large term, cannot show it; around ``p0`` the gradient is small and the value is the maximum's.
         Any ``p0`` in ``[-P, P]`` is sound: the expansion holds on the segment to every ``p`` there.
         """
-        n = self.n
+        n, bk_cls = self.n, bk_cls or SCREEN_BACKEND
         need = np.asarray(idx)[~E["h_done"][idx] & ~E["drop"][idx] & ~E["bad"][idx]]
         E["h_done"][idx] = True
         if not len(need):
@@ -337,7 +351,7 @@ class SplitProver:
             E[key][0][need], E[key][1][need] = v
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
-    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=IntervalBackend) -> dict:
+    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=None) -> dict:
         """Which boxes each test settles; ``kinds`` per box in {"drop", "near", "far", ""} (the last: failed).
 
         The forms around ``p0`` (`shift`) are enclosed here, with ``bk_cls``, for the boxes whose far test
@@ -370,7 +384,7 @@ class SplitProver:
             nv = np.linalg.norm(0.5 * (CV[0][fi] + CV[1][fi]), axis=(1, 2))
             ns = np.linalg.norm(0.5 * (E["CS"][0][fi] + E["CS"][1][fi]), axis=(1, 2))
             scale = np.where(np.isfinite(nv / ns) & (ns > 0), nv / np.where(ns > 0, ns, 1.0), 0.0)
-            tau = _tau_search(M, Mc, scale)
+            tau = tau_search(M, Mc, scale, TAU_GRID)
             P = E["P"][fi]
             lmax = eig_upper_interval(0.5 * CV[0][fi], 0.5 * CV[1][fi])
             scal = a[1][fi] + np.sum(_absmax(b[0][fi], b[1][fi]) * P, axis=1) + np.maximum(lmax, 0) * np.sum(P**2, 1)
@@ -385,7 +399,7 @@ class SplitProver:
                 bh = _comb(E["bSdh"], E["bSh"], a2)
                 Mh = one_p_form(ah, bh, CV, g)
                 Mch = _neg(*one_p_form((E["s0h"][0] - self.level, E["s0h"][1] - self.level), E["bSh"], E["CS"], g))
-                tau_h = _tau_search(Mh, Mch, scale[sh])
+                tau_h = tau_search(Mh, Mch, scale[sh], TAU_GRID)
                 okh = ~np.isnan(tau_h)
                 tau[sh] = np.where(okh, tau_h, tau[sh])
                 E["shifted"][g] = okh
@@ -543,19 +557,6 @@ class SplitProver:
 
     def _confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
         return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor, deadline)
-
-
-def _tau_search(M, Mc, scale):
-    """Per box, the first multiplier ``tau = f scale`` (``f`` in `TAU_GRID`) with ``-(M + tau Mc)`` proven PSD, or NaN."""
-    tau = np.full(len(scale), np.nan)
-    for f in TAU_GRID:
-        t_ = f * scale
-        todo = np.isnan(tau)
-        if not np.any(todo):
-            break
-        ok_t = psd_scaled(*_neg(M[0] + t_[:, None, None] * Mc[0], M[1] + t_[:, None, None] * Mc[1]))
-        tau = np.where(todo & ok_t, t_, tau)
-    return tau
 
 
 class _Unsplittable(Exception):

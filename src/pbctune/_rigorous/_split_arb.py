@@ -6,8 +6,8 @@ near or far, see `pbctune._rigorous._split`), every matrix test by a Cholesky fa
 positive pivots after an exact power-of-two scaling.
 
 The programs (values, gradients, Hessians of ``S`` and ``Sd`` on the leaves) are enclosed by
-`SoundIntervalBackend`: numpy intervals with outward rounding whose elementary functions are arb's, all
-leaves of a chunk at once; the enclosures are then taken into arb balls for the tests. Measured on PERA S1
+`SoundIntervalBackend`: numpy intervals with outward rounding whose elementary functions are proven, all
+boxes at once; the screen runs on it and keeps them, and they are taken into arb balls for the tests. Measured on PERA S1
 (2 cores): whole programs in arb were wider (midpoint-radius products about 0 compound), so that 240 of
 the 408 decrease leaves the screen passed failed there and were split again, and a leaf cost about 30 ms.
 """
@@ -27,7 +27,7 @@ from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
 from ._split_forms import face_reach
 
-__all__ = ["confirm_chunk", "LAM_SHARE"]
+__all__ = ["confirm_chunk", "screen_enclosures", "LAM_SHARE"]
 
 #: share of the float ``lambda_min(A)`` that arb is asked to prove (the p bounds use the same)
 LAM_SHARE = 0.999
@@ -143,11 +143,14 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
         outs, bad_ = _ev_float(pr, J, L, H, s_alone)
         return [None if o is None else to_arb(*o) for o in outs], bad_
 
-    # S's and Sd's outputs, or S's alone (Sd: None), as in the screen: enclosed by numpy intervals with arb's
-    # elementary functions (`SoundIntervalBackend`), then taken into arb balls for the leaf's tests. A leaf's
-    # enclosures do not depend on the rate: each bisection step re-proves mostly the leaves of the last one, and
-    # takes their float enclosures from `pr.leaf_cache` (`_cached_enclosures`)
-    F = _cached_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, faces)
+    # S's and Sd's outputs, or S's alone (Sd: None): enclosed by numpy intervals with proven elementary functions
+    # (`SoundIntervalBackend`), then taken into arb balls for the leaf's tests. The screen runs on that backend
+    # and keeps its enclosures (`keep_raw`), so they are read, not evaluated again (a tree from another
+    # backend is evaluated here)
+    if "raw_S" in tree.E:  # the screen's own enclosures were sound: nothing to evaluate again
+        F = screen_enclosures(tree.E, idx, near, s_only)
+    else:
+        F = _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only)
     S, gS = (to_arb(*_rows(F["S"])), to_arb(*_rows(F["gS"])))
     Sd, gSd = (None, None) if s_only else (to_arb(*_rows(F["Sd"])), to_arb(*_rows(F["gSd"])))
     HS = to_arb(*_rows(F["HS"], 2 if s_only else 3))
@@ -200,10 +203,6 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
     return ok, k1s, k2s
 
 
-#: leaves whose float enclosures `SplitProver.leaf_cache` keeps (about 3.5 kB each for 3 degrees of freedom)
-LEAF_CACHE_SIZE = 50_000
-
-
 def _ev_float(pr, J, L, H, s_alone):
     """Float bounds ``[(lo, hi), ...]`` of ``J``'s outputs (S's and Sd's, or S's and None) on the rows of ``[L, H]``
     by `SoundIntervalBackend`, and the rows flagged invalid."""
@@ -248,28 +247,29 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only):
     return out
 
 
-def _cached_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, faces):
-    """`_leaf_enclosures` of the leaves, from ``pr.leaf_cache`` where a leaf was enclosed the same way before."""
-    cache = pr.leaf_cache
-    K = len(lo)
-    keys = [
-        (s_only, faces, bool(near[t]), lo[t].tobytes(), hi[t].tobytes(), (p_hat[t] if faces else P[t]).tobytes())
-        for t in range(K)
-    ]
-    miss = np.array([k not in cache for k in keys], bool)
-    if np.any(miss):
-        i = np.nonzero(miss)[0]
-        new = _leaf_enclosures(pr, lo[i], hi[i], m[i], near[i], p_hat[i], Ulo[i], Uhi[i], P[i], s_only)
-        if len(cache) + len(i) > LEAF_CACHE_SIZE:
-            cache.clear()
-        for j, t in enumerate(i):
-            cache[keys[t]] = {k: (v[j] if k == "bad" else (v[0][j], v[1][j])) for k, v in new.items()}
-    recs = [cache[k] for k in keys]
-    out: dict[str, Any] = {"bad": np.array([rc["bad"] for rc in recs], bool)}
-    for name in recs[0]:
-        if name != "bad":
-            out[name] = tuple(np.stack([rc[name][b] for rc in recs]) for b in (0, 1))
+def screen_enclosures(E, idx, near, s_only):
+    """`_leaf_enclosures` of the leaves ``idx`` from a sound screen's (`pbctune._rigorous._split_forms.keep_raw`):
+    the Hessians' first row is the hull's for near leaves and the box's otherwise (faces and drops: the box's at
+    ``p_hat``, and B x P0); ``bad`` adds the hull's flag where it is read."""
+    out: dict[str, Any] = {"S": _take2(E["raw_S"], idx), "gS": _take2(E["raw_gS"], idx)}
+    first = np.where(near, 3, 0)
+
+    def hess(v):
+        lo, hi = (a[idx] for a in v)
+        k = np.arange(len(idx))
+        sel = np.stack([first, np.ones_like(first), np.full_like(first, 2)], axis=1)
+        return tuple(a[k[:, None], sel] for a in (lo, hi))
+
+    out["HS"] = hess(E["raw_HS"])
+    if not s_only:
+        out["Sd"], out["gSd"] = _take2(E["raw_Sd"], idx), _take2(E["raw_gSd"], idx)
+        out["HSd"] = hess(E["raw_HSd"])
+    out["bad"] = E["bad"][idx] | (near & E["bad_hull"][idx])
     return out
+
+
+def _take2(v, idx):
+    return tuple(a[idx] for a in v)
 
 
 def _rows(v, rows=None):

@@ -5,7 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["WIDTH_WEIGHT", "block_form", "face_reach", "mv_pgrad", "mv_value", "newton_p", "one_p_form", "split_score"]
+from ._psd import psd_scaled
+
+__all__ = [
+    "WIDTH_WEIGHT",
+    "block_form",
+    "face_reach",
+    "keep_raw",
+    "mv_pgrad",
+    "mv_value",
+    "newton_p",
+    "one_p_form",
+    "split_score",
+]
 
 
 def _absmax(lo, hi):
@@ -113,3 +125,51 @@ def newton_p(g_mid, H_mid, p_hat, free, hp):
     step = np.linalg.solve(np.where(ok[:, None, None], A, np.eye(n)[None]), -g[:, :, None])[:, :, 0]
     nxt = np.clip(p_hat + np.where(ok[:, None] & free, step, 0.0), -hp, hp)
     return np.where(free, nxt, p_hat)
+
+
+def keep_raw(K, ni, outs, faces) -> dict:
+    """The screen's sound enclosures of one `SplitProver.enclose` pass, per box, in the layout the arb re-proof
+    reads (`pbctune._rigorous._split_arb.screen_enclosures`): ``raw_S``, ``raw_Sd`` (K, 2: box, midpoint),
+    ``raw_gS``, ``raw_gSd`` (K, 2, 2n), ``raw_HS``, ``raw_HSd`` (K, 4, 2n, 2n: the box at ``p_hat``, B x P0,
+    B x [-P, P] (filled by `enclose` where needed), the hull with 0 (boxes near 0)); NaN where not enclosed.
+
+    ``outs`` are ``enclose``'s ``(S, Sd, gS, gSd, HS, HSd)`` with rows ``[box; midpoint]`` and ``[box; B x P0;
+    hull of the near boxes ni]``; faces have ``S``'s alone (and only the first two Hessian rows).
+    """
+    S, Sd, gS, gSd, HS, HSd = outs
+
+    def rows(a, k):  # an output constant on the boxes has a batch of 1
+        return np.broadcast_to(a, (k,) + a.shape[1:])
+
+    def two(v):  # (2K, ...) -> (K, 2, ...)
+        v = [rows(a, 2 * K) for a in v]
+        return tuple(np.ascontiguousarray(np.stack([a[:K], a[K : 2 * K]], axis=1)) for a in v)
+
+    def four(v):
+        out = []
+        for a in v:
+            a = rows(a, 2 * K + len(ni))
+            b = np.full((K, 4) + a.shape[1:], np.nan)
+            b[:, 0], b[:, 1] = a[:K], a[K : 2 * K]
+            b[ni, 3] = a[2 * K :]
+            out.append(b)
+        return tuple(out)
+
+    raw = {"raw_S": two(S), "raw_gS": two(gS), "raw_HS": four(HS)}
+    if not faces:
+        raw.update({"raw_Sd": two(Sd), "raw_gSd": two(gSd), "raw_HSd": four(HSd)})
+    return raw
+
+
+def tau_search(M, Mc, scale, grid):
+    """Per box, the first multiplier ``tau = f scale`` (``f`` in ``grid``) with ``-(M + tau Mc)`` proven PSD
+    (the far test's S-procedure, screen only), or NaN."""
+    tau = np.full(len(scale), np.nan)
+    for f in grid:
+        t_ = f * scale
+        todo = np.isnan(tau)
+        if not np.any(todo):
+            break
+        lo, hi = M[0] + t_[:, None, None] * Mc[0], M[1] + t_[:, None, None] * Mc[1]
+        tau = np.where(todo & psd_scaled(-hi, -lo), t_, tau)
+    return tau
