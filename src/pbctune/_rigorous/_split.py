@@ -109,10 +109,6 @@ def _absmax(lo, hi):
     return np.maximum(np.abs(lo), np.abs(hi))
 
 
-def _intersect(a, b):
-    return np.maximum(a[0], b[0]), np.minimum(a[1], b[1])
-
-
 class SplitProver:
     """Branch and bound over ``e`` (the first ``n`` coordinates) with ``p`` bounded by ``S <= c``.
 
@@ -304,10 +300,8 @@ class SplitProver:
         E["lo"], E["hi"] = lo, hi
         E["ph"] = np.zeros((K, n))
         E["bad_h"] = np.ones(K, bool)  # no valid shifted forms (yet); the box's own forms stay usable
-        for key in ("s0h", "sd0h"):
-            E[key] = (np.full(K, np.nan), np.full(K, np.nan))
-        for key in ("bSh", "bSdh"):
-            E[key] = (np.full((K, n), np.nan), np.full((K, n), np.nan))
+        E.update({key: (np.full(K, np.nan), np.full(K, np.nan)) for key in ("s0h", "sd0h")})
+        E.update({key: (np.full((K, n), np.nan), np.full((K, n), np.nan)) for key in ("bSh", "bSdh")})
         E["h_done"] = np.zeros(K, bool)
         return E
 
@@ -487,14 +481,16 @@ class SplitProver:
     def grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None):
         """Split failing boxes until all pass (``"proven"``), a witness is confirmed, or the budget ends.
 
-        Same contract as `BoxProver.grow`: ``(status, tree, kinds, witness, boxes_examined)``.
+        Same contract as `BoxProver.grow`: ``(status, tree, kinds, witness, boxes_examined)``. The tree is
+        screened once, then each round's children only (a box's tests do not depend on the others).
         """
         examined = 0
+        sc = self.screen(tree.E, alpha, k1_floor, faces)
+        ok, kinds = sc["ok"], sc["kinds"]
         while True:
-            sc = self.screen(tree.E, alpha, k1_floor, faces)
-            if np.all(sc["ok"]):
-                return "proven", tree, sc["kinds"], None, examined
-            bad = np.nonzero(~sc["ok"])[0]
+            if np.all(ok):
+                return "proven", tree, kinds, None, examined
+            bad = np.nonzero(~ok)[0]
             if witness_fn is not None:
                 Z = self._candidates(tree, bad[:64])
                 Z = np.clip(Z, -self.h, self.h)
@@ -506,18 +502,22 @@ class SplitProver:
                     w = witness_fn(Z[cand][:8])
                     if w is not None:
                         return "refuted", tree, None, w, examined
-            self.last_ok = (tree.depth, sc["ok"])  # what an inconclusive end leaves settled (`settled_fraction`)
+            self.last_ok = (tree.depth, ok)  # what an inconclusive end leaves settled (`settled_fraction`)
             if time.perf_counter() > deadline or len(tree.lo) + len(bad) > max_boxes:
                 return "inconclusive", tree, None, None, examined
-            keep = tree.take(np.nonzero(sc["ok"])[0])
+            good = np.nonzero(ok)[0]
+            keep = tree.take(good)
             try:
                 child = self.split(tree.take(bad), self.levels, deadline)
             except (_Unsplittable, _OutOfTime):  # a failing point (a 1-dof face), or the budget is spent
                 return "inconclusive", tree, None, None, examined
             examined += len(child.lo)
+            sc = self.screen(child.E, alpha, k1_floor, faces)
             joined = _STree.join([keep, child], faces)
             assert joined is not None
             tree = joined
+            ok = np.concatenate([np.ones(len(good), bool), sc["ok"]])
+            kinds = np.concatenate([kinds[good], sc["kinds"]])
 
     def refine(self, tree, faces=None):  # ``faces``: carried by the tree
         """Children of leaves that failed their arb confirmation (the same bisection)."""
