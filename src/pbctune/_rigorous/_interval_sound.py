@@ -80,8 +80,9 @@ def _split_pi_half():
 _C1, _C2, _C3_LO, _C3_HI = _split_pi_half()
 
 #: Taylor terms of sin and cos kept on ``|r| <= R_MAX`` (the reduced argument), and twice the larger
-#: Lagrange remainder, cos's ``R_MAX^(2 N) / (2 N)!`` (sin's is ``R_MAX^(2 N + 1) / (2 N + 1)!``): 9.5e-21
-_N_TERMS = 10
+#: Lagrange remainder, cos's ``R_MAX^(2 N) / (2 N)!`` (sin's is ``R_MAX^(2 N + 1) / (2 N + 1)!``): 5.6e-18,
+#: a twentieth of an ulp of 1
+_N_TERMS = 9
 R_MAX = 0.8
 _REM = float(Fraction(4, 5) ** (2 * _N_TERMS) / math.factorial(2 * _N_TERMS) * 2)
 
@@ -126,11 +127,17 @@ def _sub_bounds(a, b):
 
 
 def _horner(coefs, r2):
-    """``sum_j coefs[j] r2^j`` in intervals (``r2 >= 0``; the coefficients as enclosing pairs of doubles)."""
+    """``sum_j coefs[j] r2^j`` in intervals (``r2 >= 0``; the coefficients as enclosing pairs of doubles).
+
+    Each sum is moved one ulp outward, but the last one only where TwoSum's error says so: it decides the
+    width (its terms' widths are scaled down by ``r2`` and the coefficients' sizes)."""
     acc = coefs[-1]
-    for c in reversed(coefs[:-1]):
+    for j, c in enumerate(reversed(coefs[:-1])):
         lo, hi = _imul_nonneg(acc, r2)
-        acc = (_add_bounds(lo, c[0])[0], _add_bounds(hi, c[1])[1])
+        if j == len(coefs) - 2:
+            acc = (_add_bounds(lo, c[0])[0], _add_bounds(hi, c[1])[1])
+        else:
+            acc = (_down(lo + c[0]), _up(hi + c[1]))
     return acc
 
 
@@ -157,11 +164,12 @@ def sincos_points(x: np.ndarray):
     r2 = (np.maximum(r2[0], 0.0), r2[1])  # a square
     sr = _imul(r, _horner(_SIN_C, r2))
     cr = _horner(_COS_C, r2)
-    # the remainder scales as |r|^(2 N): (|r| / R_MAX)^(2 N) by squarings rounded up (all factors are >= 0)
+    # the remainder scales as |r|^(2 N): (|r| / R_MAX)^(2 N) by products rounded up (all factors are >= 0)
     u = _up(np.maximum(np.abs(r[0]), np.abs(r[1])) / R_MAX)
-    u4 = _up(_up(u * u) ** 2)
+    u2 = _up(u * u)
+    u4 = _up(u2 * u2)
     u16 = _up(_up(u4 * u4) ** 2)
-    rem = _up(_REM * _up(u16 * u4))
+    rem = _up(_REM * _up(u16 * u2))
     sr = (_down(sr[0] - rem), _up(sr[1] + rem))
     cr = (_down(cr[0] - rem), _up(cr[1] + rem))
     # sin(r + q pi/2) and cos(r + q pi/2) by quadrant q = k mod 4: odd q swaps sin and cos, q = 2, 3 negate sin
@@ -200,7 +208,12 @@ class SoundIntervalBackend(IntervalBackend):
         hi = np.empty(flat.shape)
         todo = fin.copy()  # the finite values arb encloses
         if name in ("sin", "cos") and fin.any():  # vectorized (`sincos_points`); arb for what it leaves
-            s_lo, s_hi, c_lo, c_hi, done = sincos_points(flat)
+            # both at once: a program takes sin and cos of the same values (the last ones are kept)
+            key = flat.tobytes()
+            memo = getattr(self, "_sincos_memo", None)
+            if memo is None or memo[0] != key:
+                memo = self._sincos_memo = (key, sincos_points(flat))
+            s_lo, s_hi, c_lo, c_hi, done = memo[1]
             v_lo, v_hi = (s_lo, s_hi) if name == "sin" else (c_lo, c_hi)
             lo[done], hi[done] = v_lo[done], v_hi[done]
             todo &= ~done
