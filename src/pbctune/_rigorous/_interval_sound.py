@@ -12,7 +12,7 @@ each rule (monotonicity, the extrema of ``sin`` and ``cos`` inside an interval) 
 (`sincos_points`): a Cody-Waite reduction by a three-part ``pi/2`` (its parts from arb) and the Taylor
 polynomials with their Lagrange remainders, all in the same outward-rounded numpy arithmetic, a few ulps
 wide where arb's are one. Measured (2 cores, programs of the pendulum and PERA S1 on 256 boxes): this
-backend cost 1.2-2.9 times `IntervalBackend` with arb at every end point, 1.1-1.3 times with these.
+backend cost 1.2-2.9 times `IntervalBackend` with arb at every end point, 1.01-1.10 times with these.
 
 Compared with evaluating a whole program in arb, the end points' intervals keep what midpoint-radius balls
 lose on wide boxes (a product of two balls about 0 is up to 1.5 times wider than the product of the

@@ -76,7 +76,7 @@ from ._split_forms import (
 
 __all__ = ["SplitProver"]
 
-#: the screen's interval arithmetic: numpy intervals with proven elementary functions, 1.1-1.3 times the cost of
+#: the screen's interval arithmetic: numpy intervals with proven elementary functions, 1.01-1.10 times the cost of
 #: libm's (`IntervalBackend`), so that the arb re-proof takes each leaf's enclosures from the screen instead of
 #: evaluating its programs again
 SCREEN_BACKEND = SoundIntervalBackend
