@@ -153,20 +153,25 @@ def pelican_session():
     return cl, fam, region, level, sess
 
 
+def _point_fns(cl, fam, region, op):
+    """``op`` (``jax.grad``, ``jax.hessian``) of ``S`` and of ``Sd`` at rows of states, jitted (autodiff at points)."""
+    import jax
+
+    from pbctune._certify._proof import _model_functions
+
+    return tuple(jax.jit(jax.vmap(op(f), in_axes=(0, None))) for f in _model_functions(cl, fam, region.coordinates))
+
+
 def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_cannot(pelican_session):
     """Around ``p0`` (`SplitProver._shift`): value and p-gradient enclosures of S and Sd hold at sampled ``e``
     of each box (autodiff at points), in float and in arb; on boxes near the edge of a small ``alpha``'s reach,
     the S-procedure around ``p = 0`` fails where the one around ``p0`` passes, and arb confirms those leaves."""
     import jax
 
-    from pbctune._certify._proof import _model_functions
-
     cl, fam, region, level, sess = pelican_session
     pr = sess.pr
-    S_fn, Sd_fn = _model_functions(cl, fam, region.coordinates)
     th = np.array([0.0103107])
-    gS = jax.jit(jax.vmap(jax.grad(S_fn), in_axes=(0, None)))
-    gSd = jax.jit(jax.vmap(jax.grad(Sd_fn), in_axes=(0, None)))
+    gS, gSd = _point_fns(cl, fam, region, jax.grad)
     rng = np.random.default_rng(5)
     # small boxes 0.1-0.3 h from x*, where Sd's p-Hessian is ~ -4e4 in one direction (measured)
     # two boxes where the S-procedure around p = 0 fails at alpha = 0.8 (found by the prover's own tree), and
@@ -277,15 +282,12 @@ def test_face_forms_around_the_momentum_minimizer_enclose_S_and_drop_soundly(pel
     quadratic in ``p``); and a dropped box holds no sampled point of its face with ``S <= c``."""
     import jax
 
-    from pbctune._certify._proof import _model_functions
-
     cl, fam, region, _, _ = pelican_session
     level = 0.03  # three times the faces' least S: boxes of every face hold points of the set, others drop
     pr = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split").pr
     n, hq, hp = pr.n, pr.hq, pr.hp
-    S_fn, _ = _model_functions(cl, fam, region.coordinates)
     th = np.array([0.0103107])
-    gS = jax.jit(jax.vmap(jax.grad(S_fn), in_axes=(0, None)))
+    gS, _ = _point_fns(cl, fam, region, jax.grad)
     rng = np.random.default_rng(11)
     K = 64
     fj = rng.integers(0, 2 * n, size=K)
@@ -344,7 +346,6 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
     of S and Sd, by autodiff), and the leaves they prove are the leaves a fresh evaluation proves."""
     import jax
 
-    from pbctune._certify._proof import _model_functions
     from pbctune._rigorous._split import _STree
 
     cl, fam, region, level, _ = pelican_session
@@ -360,10 +361,8 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
     b = pr.confirm_tree(fresh, kinds, alpha, level, sess.k1_floor)
     assert np.array_equal(a["ok"], b["ok"]) and a["ok"].mean() > 0.9
     n = pr.n
-    S_fn, Sd_fn = _model_functions(cl, fam, region.coordinates)
     th = np.array([0.0103107])
-    hS = jax.jit(jax.vmap(jax.hessian(S_fn), in_axes=(0, None)))
-    hSd = jax.jit(jax.vmap(jax.hessian(Sd_fn), in_axes=(0, None)))
+    hS, hSd = _point_fns(cl, fam, region, jax.hessian)
     rng = np.random.default_rng(2)
     for k in rng.choice(np.nonzero(kinds == "far")[0], size=12, replace=False):
         P = tree.E["P"][k]
