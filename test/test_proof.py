@@ -132,3 +132,29 @@ def test_certify_with_prove_reports_the_proof():
     assert 0.9 * cert.sharp.rate <= cert.proven_rate <= cert.sharp.rate <= cert.true_local_rate
     row = next(line for line in cert.summary().splitlines() if line.startswith("proven"))
     assert "proven, S of sharp" in row
+
+
+@pytest.mark.parametrize("cut", [0.0, 0.05, 0.2, 0.6])
+def test_a_round_cut_by_the_deadline_leaves_a_partition(pend, cut):
+    """`BoxProver.grow` stopped by its deadline inside a round keeps the children enclosed so far: its tree is
+    still a partition of the region (volumes add up, and sampled states lie in exactly one leaf), so a later
+    rate's proof on it covers the whole region."""
+    import time
+
+    cl, fam, region = pend
+    from pbctune._certify._proof import _session
+
+    sess = _session(cl, (fam, [EPS]), region, LEVEL, None, 10**6, 0, "full")
+    pr = sess.pr
+    root = pr.root(faces=False)
+    st, tree, _, _, _ = pr.grow(
+        root, 1.99, LEVEL, sess.k1_floor, deadline=time.perf_counter() + cut, max_boxes=10**6, chunk=8
+    )
+    assert st == "inconclusive"
+    vol = np.prod(tree.hi - tree.lo, axis=1).sum()
+    assert vol == pytest.approx(np.prod(root.hi - root.lo, axis=1).sum(), rel=1e-12)
+    rng = np.random.default_rng(0)
+    Z = rng.uniform(root.lo[0], root.hi[0], size=(2000, len(pr.h)))
+    inside = (tree.lo[None] <= Z[:, None]) & (Z[:, None] <= tree.hi[None])
+    assert np.all(np.all(inside, axis=2).sum(axis=1) == 1)
+    assert cut == 0.0 or len(tree.lo) > 1

@@ -392,11 +392,14 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
     ``S <= c``) in float are passed to ``witness_fn(points)``, which returns a confirmed witness or None.
     """
     examined = 0
+    # the tree is screened once, then each round's children only (a box's tests do not depend on the others);
+    # the deadline is checked between chunks of children: re-screening every leaf each round and enclosing all
+    # children at once ran 32 s past a 60 s budget on 174,000 boxes
+    sc = self.screen(tree.E, alpha, level, k1_floor, tree.lo, tree.hi)
+    drop, near_ok, ok = sc["drop"], sc["near"], sc["drop"] if faces else sc["ok"]
     while True:
-        sc = self.screen(tree.E, alpha, level, k1_floor, tree.lo, tree.hi)
-        ok = sc["drop"] if faces else sc["ok"]
         if np.all(ok):
-            kinds = np.where(sc["drop"], "drop", np.where(sc["near"], "near", "far"))
+            kinds = np.where(drop, "drop", np.where(near_ok, "near", "far"))
             return "proven", tree, kinds, None, examined
         bad = np.nonzero(~ok)[0]
         fail = tree.take(bad)
@@ -410,7 +413,8 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
         self.last_ok = (tree.depth, ok)  # what an inconclusive end leaves settled (`settled_fraction`)
         if time.perf_counter() > deadline or len(tree.lo) + len(bad) > max_boxes:
             return "inconclusive", tree, None, None, examined
-        keep = tree.take(np.nonzero(ok)[0])
+        good = np.nonzero(ok)[0]
+        keep = tree.take(good)
         dim = self._split_dims(fail, alpha, faces)
         lo2, hi2 = _split(fail.lo, fail.hi, dim)
         d2 = np.concatenate([fail.depth, fail.depth]) + 1
@@ -426,14 +430,45 @@ def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=Fals
             fail.E["r"] = 0.5 * (hi2 - lo2)
             if len(tree.lo) + len(lo2) > max_boxes:
                 break
-        parts = [keep]
+        # children grouped by parent (child i's parent is i mod len(bad)), so that the chunks done when the
+        # deadline comes replace whole parents and their work is kept
+        order = np.argsort(np.arange(len(lo2)) % len(bad), kind="stable")
+        lo2, hi2, d2 = lo2[order], hi2[order], d2[order]
+        per = len(lo2) // len(bad)
+        chunk = max(per, chunk - chunk % per)
+        parts = []
         for s in range(0, len(lo2), chunk):
+            if time.perf_counter() > deadline:
+                left = tree.take(bad[s // per :])  # the failing boxes not split yet
+                tree, ok = _partial(keep, parts, left, alpha, level, k1_floor, faces, self)
+                self.last_ok = (tree.depth, ok)
+                return "inconclusive", tree, None, None, examined
             sl = slice(s, s + chunk)
             near = np.zeros(len(lo2[sl]), bool) if faces else self.is_near(lo2[sl], hi2[sl])
             parts.append(_Tree(lo2[sl], hi2[sl], d2[sl], self.enclose(lo2[sl], hi2[sl], near, s_only=faces)))
             examined += len(lo2[sl])
-        tree = _Tree.join(parts)
-        assert tree is not None  # parts holds the (non-empty) children of the failing boxes
+        child = _Tree.join(parts)
+        assert child is not None  # the (non-empty) children of the failing boxes
+        c = self.screen(child.E, alpha, level, k1_floor, child.lo, child.hi)
+        joined = _Tree.join([keep, child])
+        assert joined is not None
+        tree = joined
+        drop = np.concatenate([drop[good], c["drop"]])
+        near_ok = np.concatenate([near_ok[good], c["near"]])
+        ok = np.concatenate([np.ones(len(good), bool), c["drop"] if faces else c["ok"]])
+
+
+def _partial(keep, parts, left, alpha, level, k1_floor, faces, pr):
+    """The tree when the deadline ends a round: the passed leaves, the children enclosed so far, the failing
+    boxes left unsplit; and which of them pass (the children screened, the others as they were)."""
+    child = _Tree.join(parts)
+    ok_c = np.zeros(0, bool)
+    if child is not None:
+        c = pr.screen(child.E, alpha, level, k1_floor, child.lo, child.hi)
+        ok_c = c["drop"] if faces else c["ok"]
+    tree = _Tree.join([keep, *([child] if child is not None else []), left])
+    assert tree is not None
+    return tree, np.concatenate([np.ones(len(keep.lo), bool), ok_c, np.zeros(len(left.lo), bool)])
 
 
 def _refine(self, sub, faces=False):
