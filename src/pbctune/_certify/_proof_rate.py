@@ -19,16 +19,18 @@ __all__ = ["FACES_SCREEN_SHARE", "FACES_SHARE", "LEVEL_BACKOFF", "prove_rate"]
 
 #: Levels tried below the claimed one when the faces' proof is inconclusive there: (relative drop, share of the
 #: budget). On the claimed level the minimum of S over the boundary must be enclosed to its own margin (1e-6
-#: relative). Measured on PERA S1 (2 cores): the faces take 65 s on the claimed level, 48 s at 0.1 % below it and
-#: 46 s at 1 %, so one step of 1 % is kept, for loops whose faces are harder than that.
+#: relative); with each face box's bound taken around the minimizer of S in its free momenta (`SplitProver`) the
+#: screen does that in 0.5-6 s (inertia-wheel pendulum, Pelican, PERA S1-S3 on 2 cores; before, around p = 0,
+#: PERA S1 took 65 s and the inertia-wheel pendulum did not finish), so one step of 1 % is kept for loops whose
+#: faces are harder than that.
 LEVEL_BACKOFF = ((1e-2, 0.3),)
 
 #: Share of the budget for the faces on the claimed level (and on each level a face witness forces).
 FACES_SHARE = 0.5
 
 #: Share of the budget for the float screen of the faces on the claimed level (the arb re-proof has the rest of
-#: `FACES_SHARE`). Measured (2 cores): PERA S1's screen takes 7 s there; the inertia-wheel pendulum's set touches
-#: the wheel-speed face and its screen does not finish in 20 s, while 1 % lower it is proven in 3 s.
+#: `FACES_SHARE`). Measured (2 cores): PERA S1-S3's screens take 4-6 s there, the inertia-wheel pendulum's and
+#: the Pelican's under 1 s.
 FACES_SCREEN_SHARE = 0.15
 
 
