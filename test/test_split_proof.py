@@ -208,6 +208,10 @@ def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_canno
     tree = _STree(lo, hi, np.zeros(len(lo), int), E, False).take(shifted)
     res = pr.confirm_tree(tree, sc["kinds"][shifted], alpha, level, sess.k1_floor)
     assert np.all(res["ok"])
+    # arb read the forms the screen kept (`_shifted_from_screen`); evaluated afresh they prove the same leaves
+    assert not np.isnan(tree.E["raw_hS"][0]).any()
+    fresh = _STree(tree.lo, tree.hi, tree.depth, {k: v for k, v in tree.E.items() if not k.startswith("raw_")}, False)
+    assert np.all(pr.confirm_tree(fresh, sc["kinds"][shifted], alpha, level, sess.k1_floor)["ok"])
     # the forms around p = 0 alone do not prove them: the same leaves with the shift switched off fail in arb
     tree.E["shifted"][:] = False
     res0 = pr.confirm_tree(tree, sc["kinds"][shifted], alpha, level, sess.k1_floor)

@@ -177,8 +177,7 @@ class SplitProver:
         return np.hstack([elo, plo]), np.hstack([ehi, phi])
 
     def _faces_setup(self, K, fj, fs, p_start=None):
-        """``p_hat`` (the p of each box's base point: ``p_start``, or 0, in the free coordinates), ``free`` (the
-        p coordinates not fixed by a face)."""
+        """``p_hat`` (each box's base point in p: ``p_start`` or 0 where free), ``free`` (not fixed by a face)."""
         n = self.n
         p_hat = np.zeros((K, n)) if p_start is None else np.array(p_start, float)
         free = np.ones((K, n), bool)
@@ -343,6 +342,10 @@ class SplitProver:
             E[key][0][need], E[key][1][need] = v
         for key, v in (("bSh", mv_pgrad(gS, HS, r, n)), ("bSdh", mv_pgrad(gSd, HSd, r, n))):
             E[key][0][need], E[key][1][need] = v
+        if "raw_hS" in E and issubclass(bk_cls, SoundIntervalBackend):  # kept for arb: rows (box, midpoint)
+            for key, v in (("S", S), ("Sd", Sd), ("gS", gS), ("gSd", gSd), ("HS", HS), ("HSd", HSd)):
+                for b, a in enumerate(v):
+                    E["raw_h" + key][b][need] = a if key[0] == "H" else np.stack([a[:k], a[k:]], axis=1)
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
     def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=None) -> dict:

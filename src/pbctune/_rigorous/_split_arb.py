@@ -160,7 +160,10 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
     if not s_only:
         sh = np.asarray(tree.E["shifted"][idx]) & (kinds == "far")
         if np.any(sh):  # the far test's forms around p0 (`SplitProver._shift`), for the leaves proven with them
-            shifted, bad_h = _shifted_arb(pr, ev, lo, hi, m, tree.E["ph"][idx], sh)
+            if "raw_hS" in tree.E and not np.isnan(tree.E["raw_hS"][0][idx[sh]]).any():  # kept by the screen
+                shifted, bad_h = _shifted_from_screen(tree.E, idx, sh)
+            else:
+                shifted, bad_h = _shifted_arb(pr, ev, lo, hi, m, tree.E["ph"][idx], sh)
             bad = bad | bad_h
     ok = np.zeros(K, bool)
     k1s, k2s = [], []
@@ -279,6 +282,22 @@ def _rows(v, rows=None):
         a = a if rows is None else a[:, :rows]
         out.append(np.swapaxes(a, 0, 1).reshape((-1,) + a.shape[2:]))
     return tuple(out)
+
+
+def _shifted_from_screen(E, idx, sh):
+    """`_shifted_arb`'s rows from the enclosures a sound screen kept (`SplitProver.shift`)."""
+    k = np.nonzero(sh)[0]
+    rows = idx[k]
+    S, Sd, gS, gSd, HS, HSd = (to_arb(*(a[rows] for a in E["raw_h" + key])) for key in _H_KEYS)
+    out: list = [None] * len(idx)
+    bad = np.zeros(len(idx), bool)
+    bad[k] = E["bad_h"][rows]
+    for j, t in enumerate(k):
+        out[t] = SimpleNamespace(S=S[j], Sd=Sd[j], gS=gS[j], gSd=gSd[j], HS=HS[j : j + 1], HSd=HSd[j : j + 1])
+    return out, bad
+
+
+_H_KEYS = ("S", "Sd", "gS", "gSd", "HS", "HSd")
 
 
 def _shifted_arb(pr, ev, lo, hi, m, ph, sh):

@@ -131,7 +131,8 @@ def keep_raw(K, ni, outs, faces) -> dict:
     """The screen's sound enclosures of one `SplitProver.enclose` pass, per box, in the layout the arb re-proof
     reads (`pbctune._rigorous._split_arb.screen_enclosures`): ``raw_S``, ``raw_Sd`` (K, 2: box, midpoint),
     ``raw_gS``, ``raw_gSd`` (K, 2, 2n), ``raw_HS``, ``raw_HSd`` (K, 4, 2n, 2n: the box at ``p_hat``, B x P0,
-    B x [-P, P] (filled by `enclose` where needed), the hull with 0 (boxes near 0)); NaN where not enclosed.
+    B x [-P, P] (filled by `enclose` where needed), the hull with 0 (boxes near 0)); NaN where not enclosed;
+    ``raw_h*``: the same at ``p0`` (`SplitProver.shift`).
 
     ``outs`` are ``enclose``'s ``(S, Sd, gS, gSd, HS, HSd)`` with rows ``[box; midpoint]`` and ``[box; B x P0;
     hull of the near boxes ni]``; faces have ``S``'s alone (and only the first two Hessian rows).
@@ -158,6 +159,10 @@ def keep_raw(K, ni, outs, faces) -> dict:
     raw = {"raw_S": two(S), "raw_gS": two(gS), "raw_HS": four(HS)}
     if not faces:
         raw.update({"raw_Sd": two(Sd), "raw_gSd": two(gSd), "raw_HSd": four(HSd)})
+        # the far test's forms around p0, filled by `SplitProver.shift` where it takes them (rows as above)
+        d = gS[0].shape[1]
+        for key, shape in (("S", (2,)), ("Sd", (2,)), ("gS", (2, d)), ("gSd", (2, d)), ("HS", (d, d)), ("HSd", (d, d))):
+            raw["raw_h" + key] = (np.full((K,) + shape, np.nan), np.full((K,) + shape, np.nan))
     return raw
 
 
