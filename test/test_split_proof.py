@@ -248,10 +248,10 @@ def _face_minimum(pr):
     """The least ``S`` on the faces of the region (float; Nelder-Mead on each face from its model's minimizer)."""
     from scipy.optimize import minimize
 
-    from pbctune._certify._proof import _model_face_minima
+    from pbctune._certify._falsify import face_model_minima
 
     h, best = pr.h, np.inf
-    for k, z0 in enumerate(_model_face_minima(pr.hess0[0], h)):
+    for k, z0 in enumerate(face_model_minima(pr.hess0[0], h)):
         j, s = k // 2, z0[k // 2]
 
         def f(u, j=j, s=s):

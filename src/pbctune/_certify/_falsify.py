@@ -70,6 +70,23 @@ def check_sample_plan(n, n_samples, n_boundary, n_verify, optimize) -> None:
 
 
 # ----------------------------------------------------------------------------- faces: min S
+def face_model_minima(HS, h):
+    """The minimizer of ``z^T HS z`` on each face ``z_j = +-h_j`` of the box ``|z| <= h``, clipped to the box:
+    ``2 d`` rows, face ``(j, -)`` then ``(j, +)``. A certificate's level is found near these points."""
+    d = len(h)
+    try:
+        G = np.linalg.inv(0.5 * (HS + HS.T))
+    except np.linalg.LinAlgError:
+        G = np.eye(d)
+    rows = []
+    for j in range(d):
+        for s in (-1.0, 1.0):
+            z = np.clip(s * h[j] * G[:, j] / G[j, j], -h, h) if G[j, j] > 0 else np.zeros(d)
+            z[j] = s * h[j]
+            rows.append(z)
+    return np.array(rows)
+
+
 def _face_candidates(region, n, Z, rng, HS):
     """Points on the faces: given boundary samples, plus the minimizers of ``S``'s quadratic model per face."""
     d = 2 * n
@@ -77,17 +94,12 @@ def _face_candidates(region, n, Z, rng, HS):
     Ho = 0.5 * (HS + HS.T)
     if isinstance(region, Box):
         h = _half(region, n)
-        try:
-            G = np.linalg.inv(Ho)
-        except np.linalg.LinAlgError:
-            G = np.eye(d)
-        for j in range(d):
-            for s in (-1.0, 1.0):
-                base = np.clip(s * h[j] * G[:, j] / G[j, j], -h, h) if G[j, j] > 0 else np.zeros(d)
-                cloud = np.clip(base + rng.normal(scale=0.05, size=(8, d)) * h, -h, h)
-                P = np.vstack([base, cloud])
-                P[:, j] = s * h[j]
-                pts.append(P)
+        for k, base in enumerate(face_model_minima(HS, h)):
+            j = k // 2
+            cloud = np.clip(base + rng.normal(scale=0.05, size=(8, d)) * h, -h, h)
+            P = np.vstack([base, cloud])
+            P[:, j] = base[j]
+            pts.append(P)
     else:
         r = region.radius
         _, V = np.linalg.eigh(Ho)

@@ -32,6 +32,7 @@ from .._rigorous._bnb import BoxProver
 from .._rigorous._interval import IntervalBackend
 from .._rigorous._interval_sound import SoundIntervalBackend
 from .._rigorous._split import SplitProver
+from ._falsify import face_model_minima
 from ._proof_result import ASSUMPTIONS, Proof, claim_of
 
 __all__ = ["Proof", "prove_claim", "claim_of", "ASSUMPTIONS", "METHODS", "SETUP"]
@@ -181,7 +182,7 @@ def _falsify(pr: BoxProver, alpha, level, seed=0, n=4096, faces=False):
         # and each face's minimizer of S's quadratic model at 0, where a certificate's level was found (its set
         # touches the region there): measured, the random samples alone came within 0.15 % (IWP) and 1.3 %
         # (Pelican) of the faces' least S, these points and their clouds within 2e-6
-        pts = np.vstack([u * h, _model_face_minima(pr.hess0[0], h)])
+        pts = np.vstack([u * h, face_model_minima(pr.hess0[0], h)])
     else:
         pts = np.vstack([u * h * s for s in (1.0, 0.3, 0.1, 1e-2, 1e-3)])
         H = pr.hess0[1] + 2 * alpha * pr.hess0[0]  # Hessian of V at 0: positive directions violate near x*
@@ -215,22 +216,6 @@ def _falsify(pr: BoxProver, alpha, level, seed=0, n=4096, faces=False):
             cloud = np.where(on, src, cloud)
         pts = np.vstack([c, np.clip(cloud, -h, h)])
     return None
-
-
-def _model_face_minima(HS, h):
-    """The minimizer of ``z^T HS z`` on each face ``z_j = +-h_j`` of the box, clipped to the box (``2 d`` rows)."""
-    d = len(h)
-    try:
-        G = np.linalg.inv(0.5 * (HS + HS.T))
-    except np.linalg.LinAlgError:
-        return np.zeros((0, d))
-    rows = []
-    for j in range(d):
-        for s in (-1.0, 1.0):
-            z = np.clip(s * h[j] * G[:, j] / G[j, j], -h, h) if G[j, j] > 0 else np.zeros(d)
-            z[j] = s * h[j]
-            rows.append(z)
-    return np.array(rows)
 
 
 def _witness_fn(pr, alpha, level, faces):

@@ -113,17 +113,22 @@ def _imul_nonneg(a, b):
     return _down(lo), _up(hi)
 
 
-def _add_bounds(a, b):
-    """``(lo, hi)`` around ``a + b`` for doubles: the rounded sum, moved one ulp only where its exact error
-    (Knuth's TwoSum, exact in round to nearest without overflow) is on that side; an exact sum stays."""
+def _two_sum(a, b):
+    """``a + b`` rounded, and its exact error (Knuth's TwoSum: exact in round to nearest without overflow)."""
     d = a + b
     bp = d - a
-    err = (a - (d - bp)) + (b - bp)
-    return np.where(err < 0, _down(d), d), np.where(err > 0, _up(d), d)
+    return d, (a - (d - bp)) + (b - bp)
 
 
-def _sub_bounds(a, b):
-    return _add_bounds(a, -b)
+def _add_down(a, b):
+    """A lower bound of ``a + b``: the rounded sum, moved one ulp down only where it rounded up."""
+    d, err = _two_sum(a, b)
+    return np.where(err < 0, _down(d), d)
+
+
+def _add_up(a, b):
+    d, err = _two_sum(a, b)
+    return np.where(err > 0, _up(d), d)
 
 
 def _horner(coefs, r2):
@@ -135,7 +140,7 @@ def _horner(coefs, r2):
     for j, c in enumerate(reversed(coefs[:-1])):
         lo, hi = _imul_nonneg(acc, r2)
         if j == len(coefs) - 2:
-            acc = (_add_bounds(lo, c[0])[0], _add_bounds(hi, c[1])[1])
+            acc = (_add_down(lo, c[0]), _add_up(hi, c[1]))
         else:
             acc = (_down(lo + c[0]), _up(hi + c[1]))
     return acc
@@ -155,8 +160,8 @@ def sincos_points(x: np.ndarray):
     ok = np.isfinite(x) & (np.abs(x) <= 2.0**19)
     xs = np.where(ok, x, 0.0)
     k = np.rint(xs * (2.0 / np.pi))
-    t = _sub_bounds(xs, k * _C1)  # k C1 and k C2 are exact
-    t = (_sub_bounds(t[0], k * _C2)[0], _sub_bounds(t[1], k * _C2)[1])
+    kc1, kc2 = k * _C1, k * _C2  # exact
+    t = (_add_down(_add_down(xs, -kc1), -kc2), _add_up(_add_up(xs, -kc1), -kc2))
     kc3 = _imul((k, k), (np.full(k.shape, _C3_LO), np.full(k.shape, _C3_HI)))
     r = (_down(t[0] - kc3[1]), _up(t[1] - kc3[0]))
     ok &= np.maximum(np.abs(r[0]), np.abs(r[1])) <= R_MAX
@@ -188,9 +193,13 @@ class SoundIntervalBackend(IntervalBackend):
     """`IntervalBackend` with ``sin, cos, exp, log, tanh, asinh`` at the end points proven: ``sin`` and ``cos``
     by `sincos_points`, the others (and ``sin``, ``cos`` of huge arguments) in arb.
 
-    Sound under the assumption stated in `pbctune._rigorous._interval` for the IEEE operations; the
-    elementary functions are proven by arb at the precision in force (`arb_precision`).
+    Sound under the assumption stated in `pbctune._rigorous._interval` for the IEEE operations (which
+    `sincos_points` shares); arb's elementary functions are proven at the precision in force (`arb_precision`).
     """
+
+    def __init__(self, batch: int):
+        super().__init__(batch)
+        self._sincos_memo: tuple | None = None  # (the values' bytes, `sincos_points` of them): the last ones
 
     name = (
         "numpy-interval (IEEE 754 double, outward nextafter rounding) with sin and cos by interval Taylor"
@@ -210,7 +219,7 @@ class SoundIntervalBackend(IntervalBackend):
         if name in ("sin", "cos") and fin.any():  # vectorized (`sincos_points`); arb for what it leaves
             # both at once: a program takes sin and cos of the same values (the last ones are kept)
             key = flat.tobytes()
-            memo = getattr(self, "_sincos_memo", None)
+            memo = self._sincos_memo
             if memo is None or memo[0] != key:
                 memo = self._sincos_memo = (key, sincos_points(flat))
             s_lo, s_hi, c_lo, c_hi, done = memo[1]
