@@ -40,6 +40,7 @@ __all__ = ["Proof", "prove_claim", "claim_of", "ASSUMPTIONS", "METHODS", "SETUP"
 #: Stage name of the session's construction in ``Proof.info["seconds_by_stage"]``: S, Sdot and their
 #: derivatives traced into one program for the interpreter.
 SETUP = "setup: S, Sdot and derivatives traced"
+TRACED = "setup: higher derivatives traced"
 
 #: Branch-and-bound methods: "split" partitions the q-half of the state only, with the p bounds that
 #: ``S <= c`` implies (`SplitProver`); "full" partitions the whole state (`BoxProver`).
@@ -249,13 +250,20 @@ class _Session:
         self.seconds: dict[str, float] = {}  # wall-clock seconds by stage (`_timed`)
         self.progress: list[dict] = []  # each inconclusive end: its stage, rate and settled share (`_settle`)
 
+    def trace_s(self) -> float:
+        """Seconds spent so far tracing the programs of higher derivatives, on first use (`_split_refine.program`)."""
+        return float(getattr(getattr(self.pr, "base", self.pr), "trace_s", 0.0))
+
     @contextmanager
     def _timed(self, stage: str):
-        t = time.perf_counter()
+        t, tr = time.perf_counter(), self.trace_s()
         try:
             yield
         finally:
-            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t
+            traced = self.trace_s() - tr  # counted as setup, not as the stage that first needed the programs
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t - traced
+            if traced > 0:
+                self.seconds[TRACED] = self.seconds.get(TRACED, 0.0) + traced
 
     def _settle(self, stage: str, alpha: float, depth, ok) -> None:
         """Record an inconclusive end: the share of the stage's partition whose boxes passed."""

@@ -147,11 +147,16 @@ def prove_rate(
             claim_status = "refuted"
     hi = min(hi, alpha_max) if alpha_max is not None else hi
     tried, lo, proof = [], 0.0, None
+    retried: set = set()
     a = 0.9 * hi
     while time.perf_counter() < deadline and hi > 0 and a > 0:
         remaining = deadline - time.perf_counter()
         step_end = min(time.perf_counter() + max(0.3 * remaining, 1.0), deadline)
+        traced = sess.trace_s()
         st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
+        if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:
+            retried.add(a)  # its time went to tracing programs on first use (1-4 s): the same rate again
+            continue
         if st == "proven":
             # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
             # rate proven so far is always in hand when the budget ends

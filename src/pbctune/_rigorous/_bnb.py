@@ -107,6 +107,9 @@ class BoxProver:
         # 3,739 equations)
         J = make_closed_jaxpr(derivatives, z0, th0)
         self.J0, self.J1, self.J2 = (sub_program(J, outs) for outs in ((0, 1), (2, 3), (4, 5)))
+        self.Sd = Sd  # and the programs of its higher derivatives, traced on first use (`_split_refine.program`)
+        self.higher: dict = {}
+        self.trace_s = 0.0  # seconds spent tracing those
         self._point = jax.jit(jax.vmap(jaxpr_as_fun(self.J0), in_axes=(0, None)))
         bk = IntervalBackend(1)  # the Hessians at x* by the interpreter (a compilation costs seconds)
         z0n = np.zeros((1, d))

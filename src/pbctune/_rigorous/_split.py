@@ -73,6 +73,7 @@ from ._split_forms import (
     split_score,
     tau_search,
 )
+from ._split_refine import center_pp, shift_forms
 
 __all__ = ["SplitProver"]
 
@@ -302,68 +303,54 @@ class SplitProver:
         E.update({key: (np.full(K, np.nan), np.full(K, np.nan)) for key in ("s0h", "sd0h")})
         E.update({key: (np.full((K, n), np.nan), np.full((K, n), np.nan)) for key in ("bSh", "bSdh")})
         E["h_done"] = np.zeros(K, bool)
+        E["c_done"] = np.zeros(K, bool)  # Sd's p-Hessians met with their centered form (`center`)
+        E["H0pp"] = sl(HSd, box, slice(n, 2 * n), slice(n, 2 * n))  # ... around B x {0}: its base
         return E
 
     def shift(self, E, idx, bk_cls=None):
-        """The far test's forms around ``p0`` instead of ``p = 0`` for the boxes ``idx`` (in place, once each):
-        ``E["ph"]``, ``E["s0h"]``, ``E["bSh"]``, ``E["sd0h"]``, ``E["bSdh"]``, ``E["bad_h"]``.
+        """The far test's forms around ``p0`` for the boxes ``idx`` (in place, once each): `shift_forms`."""
+        shift_forms(self, E, idx, bk_cls or SCREEN_BACKEND)
 
-        ``p0`` is the maximizer of the midpoint model of ``Sd`` in ``p`` (clipped to ``[-P, P]``). Where ``Sd``
-        is strongly concave in ``p`` and ``grad_p Sd`` varies fast with ``e``, the value and gradient at
-        ``p = 0`` are large terms that cancel at the maximum, and their enclosures, each of the width of a
-        large term, cannot show it; around ``p0`` the gradient is small and the value is the maximum's.
-        Any ``p0`` in ``[-P, P]`` is sound: the expansion holds on the segment to every ``p`` there.
-        """
-        n, bk_cls = self.n, bk_cls or SCREEN_BACKEND
-        need = np.asarray(idx)[~E["h_done"][idx] & ~E["drop"][idx] & ~E["bad"][idx]]
-        E["h_done"][idx] = True
-        if not len(need):
-            return
-        Hm = 0.5 * (E["CSd"][0][need] + E["CSd"][1][need])
-        bm = 0.5 * (E["bSd"][0][need] + E["bSd"][1][need])
-        fin = np.all(np.isfinite(Hm), axis=(1, 2)) & np.all(np.isfinite(bm), axis=1)
-        Hm, bm = np.where(fin[:, None, None], Hm, -np.eye(n)), np.where(fin[:, None], bm, 0.0)
-        w, U = np.linalg.eigh(0.5 * (Hm + np.swapaxes(Hm, 1, 2)))
-        neg = w < -1e-12 * np.max(np.abs(w), axis=1, keepdims=True)
-        inv = np.where(neg, 1.0 / np.where(neg, w, -1.0), 0.0)  # the concave directions only
-        p0 = -np.einsum("kij,kj,klj,kl->ki", U, inv, U, bm)
-        P = E["P"][need]
-        p0 = np.clip(np.where(np.isfinite(p0), p0, 0.0), -P, P)
-        E["ph"][need] = p0
-        ln, hn = E["lo"][need], E["hi"][need]
-        m, r = E["m"][need], E["r"][need]
-        L, H = self._full(np.vstack([ln, m]), np.vstack([hn, m]), np.vstack([p0, p0]), np.vstack([p0, p0]))
-        (S, Sd), b0 = self._eval(self.base.J0, L, H, bk_cls)
-        (gS, gSd), b1 = self._eval(self.base.J1, L, H, bk_cls)
-        (HS, HSd), b2 = self._eval(self.base.J2, *self._full(ln, hn, p0, p0), bk_cls)
-        k = len(need)
-        E["bad_h"][need] = b0[:k] | b0[k:] | b1[:k] | b1[k:] | b2 | ~fin
-        for key, v in (("s0h", mv_value(S, gS, r, n)), ("sd0h", mv_value(Sd, gSd, r, n))):
-            E[key][0][need], E[key][1][need] = v
-        for key, v in (("bSh", mv_pgrad(gS, HS, r, n)), ("bSdh", mv_pgrad(gSd, HSd, r, n))):
-            E[key][0][need], E[key][1][need] = v
-        if "raw_hS" in E and issubclass(bk_cls, SoundIntervalBackend):  # kept for arb: rows (box, midpoint)
-            for key, v in (("S", S), ("Sd", Sd), ("gS", gS), ("gSd", gSd), ("HS", HS), ("HSd", HSd)):
-                for b, a in enumerate(v):
-                    E["raw_h" + key][b][need] = a if key[0] == "H" else np.stack([a[:k], a[k:]], axis=1)
+    def center(self, E, idx, bk_cls=None, deadline=np.inf):
+        """Sd's p-Hessians on ``B x [-P, P]`` met with their centered form for the boxes ``idx`` (once each), in
+        chunks of 512 until ``deadline``: `center_pp`."""
+        idx = np.asarray(idx)
+        for s in range(0, len(idx), 512):
+            if time.perf_counter() > deadline:
+                return
+            center_pp(self, E, idx[s : s + 512], bk_cls or SCREEN_BACKEND)
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
-    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=None) -> dict:
+    def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=None, deadline=np.inf) -> dict:
         """Which boxes each test settles; ``kinds`` per box in {"drop", "near", "far", ""} (the last: failed).
 
-        The forms around ``p0`` (`shift`) are enclosed here, with ``bk_cls``, for the boxes whose far test
-        fails around ``p = 0``: most boxes never need them (a third of `enclose`'s cost on PERA S1).
+        Boxes that fail get second chances, enclosed here with ``bk_cls`` (most boxes never need them): the
+        far test's forms around ``p0`` (`shift`), then Sd's p-Hessians met with their centered form
+        (`center`), after which both tests run again on those boxes; those not reached by ``deadline`` fail.
         """
-        K, n = len(E["m"]), self.n
-        a2 = 2.0 * alpha
         drop = E["drop"]
         if faces:
             return {"ok": drop, "kinds": np.where(drop, "drop", "")}
         valid = ~E["bad"] & ~drop
+        near_ok, far_ok = self._tests(E, alpha, k1_floor, valid, bk_cls)
+        again = valid & ~near_ok & ~far_ok & ~E["c_done"]
+        if again.any():
+            self.center(E, np.nonzero(again)[0], bk_cls, deadline)
+            n2, f2 = self._tests(E, alpha, k1_floor, again, bk_cls)
+            near_ok, far_ok = near_ok | n2, far_ok | f2
+        ok = drop | near_ok | far_ok
+        far_ok &= ~near_ok
+        kinds = np.where(drop, "drop", np.where(near_ok, "near", np.where(far_ok, "far", "")))
+        return {"ok": ok, "kinds": kinds}
+
+    def _tests(self, E: dict, alpha: float, k1_floor: float, sel, bk_cls) -> tuple:
+        """The near and far tests (with the envelope) on the boxes ``sel`` (a mask): ``(near_ok, far_ok)``."""
+        K, n = len(E["m"]), self.n
+        a2 = 2.0 * alpha
         CV = _comb(E["CSd"], E["CS"], a2)
         near_ok = np.zeros(K, bool)
         far_ok = np.zeros(K, bool)
-        near, idx = E["near"] & ~E["bad_hull"], np.nonzero(valid)[0]
+        near, idx = E["near"] & ~E["bad_hull"], np.nonzero(sel)[0]
         ni, fi = idx[near[idx]], idx  # the far test on every box: it settles the near ones the hull test cannot
         if len(ni):
             Vee, Vpe = _comb(E["HSd_ee"], E["HS_ee"], a2), _comb(E["HSd_pe"], E["HS_pe"], a2)
@@ -407,10 +394,7 @@ class SplitProver:
             MS = one_p_form(s0, E["bS"], CSk, fi)
             ok_s = psd_scaled(*MS)
             far_ok[fi] = ok_v & ok_s
-        ok = drop | near_ok | far_ok
-        far_ok &= ~near_ok
-        kinds = np.where(drop, "drop", np.where(near_ok, "near", np.where(far_ok, "far", "")))
-        return {"ok": ok, "kinds": kinds}
+        return near_ok, far_ok
 
     # ------------------------------------------------------------ the partition
     def root(self, faces: bool):
@@ -488,7 +472,7 @@ class SplitProver:
         screened once, then each round's children only (a box's tests do not depend on the others).
         """
         examined = 0
-        sc = self.screen(tree.E, alpha, k1_floor, faces)
+        sc = self.screen(tree.E, alpha, k1_floor, faces, deadline=deadline)
         ok, kinds = sc["ok"], sc["kinds"]
         while True:
             if np.all(ok):
@@ -515,7 +499,7 @@ class SplitProver:
             except (_Unsplittable, _OutOfTime):  # a failing point (a 1-dof face), or the budget is spent
                 return "inconclusive", tree, None, None, examined
             examined += len(child.lo)
-            sc = self.screen(child.E, alpha, k1_floor, faces)
+            sc = self.screen(child.E, alpha, k1_floor, faces, deadline=deadline)
             joined = _STree.join([keep, child], faces)
             assert joined is not None
             tree = joined

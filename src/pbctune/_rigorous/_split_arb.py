@@ -25,7 +25,8 @@ from ._bnb import _prove_lower
 from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
-from ._split_forms import face_reach
+from ._split_forms import centered_pp, face_reach, meet
+from ._split_refine import FOURTH_MAX_N, third_p_bounds
 
 __all__ = ["confirm_chunk", "screen_enclosures", "LAM_SHARE"]
 
@@ -150,10 +151,11 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
     if "raw_S" in tree.E:  # the screen's own enclosures were sound: nothing to evaluate again
         F = screen_enclosures(tree.E, idx, near, s_only)
     else:
-        F = _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only)
+        centered = tree.E["c_done"][idx] if "c_done" in tree.E and not s_only else None
+        F = _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered)
     S, gS = (to_arb(*_rows(F["S"])), to_arb(*_rows(F["gS"])))
     Sd, gSd = (None, None) if s_only else (to_arb(*_rows(F["Sd"])), to_arb(*_rows(F["gSd"])))
-    HS = to_arb(*_rows(F["HS"], 2 if s_only else 3))
+    HS = to_arb(*_rows(F["HS"], 2 if s_only else 4))
     HSd = None if s_only else to_arb(*_rows(F["HSd"]))
     bad = F["bad"]
     shifted = None
@@ -218,11 +220,13 @@ def _ev_float(pr, J, L, H, s_alone):
     return (res + [None]) if s_alone else res, np.asarray(bk.invalid)
 
 
-def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only):
+def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=None):
     """Per-leaf float bounds (leading axis: the leaf) of what `_leaf` reads: ``S``, ``Sd`` at the box and the
     midpoint (K, 2); their gradients (K, 2, 2n); ``HS`` on the box (near 0: the hull with 0) at ``p_hat``, on
-    B x P0, and on B x [-P, P] (K, 3, 2n, 2n; faces and drops: B x P0 for the first two, a superset, and no
-    third); ``HSd`` on the first and third (the second repeats the first: not read); ``bad`` (K,)."""
+    B x P0, on B x [-P, P], and for the mean-value forms of the p-gradients on the box at ``p_hat`` (K, 4, 2n, 2n;
+    faces and drops: B x P0 for the first two, and no others); ``HSd`` on the first, third and fourth (the second
+    repeats the first: not read), on the third met with its centered form (`center_pp`) where ``centered``;
+    ``bad`` (K,)."""
     K = len(lo)
     elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
     ehi = np.where(near[:, None], np.maximum(hi, 0.0), hi)
@@ -239,13 +243,28 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only):
     if s_only:
         out["HS"] = tuple(np.stack([a, a], axis=1) for a in HSr)
     else:
-        L2 = np.hstack([np.vstack([elo, lo]), np.vstack([p_hat, -P])])
-        H2 = np.hstack([np.vstack([ehi, hi]), np.vstack([p_hat, P])])
+        ni = np.nonzero(near)[0]  # and the box itself for near leaves (the p-gradients' mean-value forms)
+        L2 = np.hstack([np.vstack([elo, lo, lo[ni]]), np.vstack([p_hat, -P, p_hat[ni]])])
+        H2 = np.hstack([np.vstack([ehi, hi, hi[ni]]), np.vstack([p_hat, P, p_hat[ni]])])
         (HSb, HSdb), b2b = _ev_float(pr, pr.base.J2, L2, H2, False)
+
+        def box_rows(b):
+            out = np.array(b[:K])
+            out[ni] = b[2 * K :]
+            return out
+
+        if centered is not None and np.any(centered):  # the first rows (at p_hat = 0) contain B x {0}
+            HSdb = tuple(np.array(a) for a in HSdb)
+            k, pp = np.nonzero(centered)[0], (slice(pr.n, None), slice(pr.n, None))
+            T = third_p_bounds(pr, L2[K + k], H2[K + k], SoundIntervalBackend, pr.n <= FOURTH_MAX_N)
+            c = centered_pp(tuple(box_rows(a)[k][(slice(None),) + pp] for a in HSdb), T, P[k])
+            c = meet(c, tuple(a[K + k][(slice(None),) + pp] for a in HSdb))
+            for a, v in zip(HSdb, c):
+                a[(K + k,) + pp] = v
         out["Sd"], out["gSd"] = per_leaf(Sd, 2), per_leaf(gSd, 2)
-        out["HS"] = tuple(np.stack([b[:K], a, b[K:]], axis=1) for a, b in zip(HSr, HSb))
-        out["HSd"] = tuple(np.stack([b[:K], b[:K], b[K:]], axis=1) for b in HSdb)
-        b2 = b2 | b2b.reshape(-1, K).any(axis=0)
+        out["HS"] = tuple(np.stack([b[:K], a, b[K : 2 * K], box_rows(b)], axis=1) for a, b in zip(HSr, HSb))
+        out["HSd"] = tuple(np.stack([b[:K], b[:K], b[K : 2 * K], box_rows(b)], axis=1) for b in HSdb)
+        b2 = b2 | b2b[:K] | b2b[K : 2 * K] | box_rows(b2b)
     out["bad"] = b0[:K] | b0[K:] | b1[:K] | b1[K:] | b2
     return out
 
@@ -253,14 +272,15 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only):
 def screen_enclosures(E, idx, near, s_only):
     """`_leaf_enclosures` of the leaves ``idx`` from a sound screen's (`pbctune._rigorous._split_forms.keep_raw`):
     the Hessians' first row is the hull's for near leaves and the box's otherwise (faces and drops: the box's at
-    ``p_hat``, and B x P0); ``bad`` adds the hull's flag where it is read."""
+    ``p_hat``, and B x P0), the fourth the box's (the p-gradients' mean-value forms: the hull's is wider, and near
+    leaves failed arb's p bounds by it); ``bad`` adds the hull's flag where it is read."""
     out: dict[str, Any] = {"S": _take2(E["raw_S"], idx), "gS": _take2(E["raw_gS"], idx)}
     first = np.where(near, 3, 0)
 
     def hess(v):
         lo, hi = (a[idx] for a in v)
         k = np.arange(len(idx))
-        sel = np.stack([first, np.ones_like(first), np.full_like(first, 2)], axis=1)
+        sel = np.stack([first, np.ones_like(first), np.full_like(first, 2), np.zeros_like(first)], axis=1)
         return tuple(a[k[:, None], sel] for a in (lo, hi))
 
     out["HS"] = hess(E["raw_HS"])
@@ -346,13 +366,15 @@ def _leaf(D, t, kind, A2, C, k1_floor):
         mv = v[K + t] + sum((g[t, j] * R[j] for j in range(n)), arb(0))
         return _meet(v[t], mv)
 
+    box = 0 if D.s_only else 3 * K  # the rows of the Hessians on the box at p_hat (near leaves: not the hull's)
+
     def pg(g, H) -> list:
         out = []
         for i in range(n):
             if not free[t, i]:
                 out.append(arb(0))
                 continue
-            mv = g[K + t, n + i] + sum((H[t, n + i, j] * R[j] for j in range(n)), arb(0))
+            mv = g[K + t, n + i] + sum((H[box + t, n + i, j] * R[j] for j in range(n)), arb(0))
             out.append(_meet(g[t, n + i], mv))
         return out
 

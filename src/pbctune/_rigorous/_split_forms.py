@@ -10,8 +10,10 @@ from ._psd import psd_scaled
 __all__ = [
     "WIDTH_WEIGHT",
     "block_form",
+    "centered_pp",
     "face_reach",
     "keep_raw",
+    "meet",
     "mv_pgrad",
     "mv_value",
     "newton_p",
@@ -62,6 +64,35 @@ def mv_pgrad(g, H, r, n):
     nat = (g[0][:K, n:], g[1][:K, n:])
     dv = np.einsum("kij,kj->ki", _absmax(H[0][:, n:, :n], H[1][:, n:, :n]), r)
     return _intersect(nat, (g[0][K:, n:] - dv, g[1][K:, n:] + dv))
+
+
+def centered_pp(H0, T, P):
+    """``Hess_pp`` on ``B x [-P, P]``, sound: ``H0 + sum_l T_l [-P_l, P_l]``, met with nothing (the caller meets it
+    with the natural enclosure).
+
+    ``H0`` (lo, hi) (K, n, n): ``Hess_pp`` on ``B x {0}``; ``T`` (lo, hi) (K, n, n, n): ``d/dp_l Hess_pp`` on
+    ``B x [-P, P]`` (last axis ``l``); ``P`` (K, n). Valid by the mean-value theorem in ``p`` along the segment
+    from ``(e, 0)`` to ``(e, p)``, which stays in the box. Rounded outward: the sum of ``n`` products is within
+    ``gamma_n`` of its value, widened by ``2 n`` units and one ulp. NaN or infinite ``T``: ``(-inf, inf)``.
+
+    Why: terms of ``Sd`` that cancel exactly (``v^T J v`` with ``J`` skew; the Coriolis part of ``grad_q H^T
+    qdot - qdot^T grad_q H``) are enclosed as products of intervals that do not cancel, so the natural
+    enclosure over ``[-P, P]`` keeps a width of order ``P`` however small ``B`` is (ball and beam: 0.032
+    against a true range of 4e-6 on a box 1e-3 wide); here that width is of order ``|B| P``.
+    """
+    n = T[0].shape[-1]
+    mag = _absmax(*T)
+    rad = np.einsum("kijl,kl->kij", mag, np.abs(P))
+    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52), np.inf)
+    rad = np.where(np.isfinite(rad), rad, np.inf)
+    return np.nextafter(H0[0] - rad, -np.inf), np.nextafter(H0[1] + rad, np.inf)
+
+
+def meet(a, b):
+    """The intersection of two enclosures ``(lo, hi)``; where it is empty (one of them unsound), NaN."""
+    lo, hi = np.maximum(a[0], b[0]), np.minimum(a[1], b[1])
+    empty = lo > hi
+    return np.where(empty, np.nan, lo), np.where(empty, np.nan, hi)
 
 
 def block_form(Vee, Vpe, Vpp, idx):

@@ -1,0 +1,152 @@
+"""The split prover's centered form of Sd's p-Hessians (`pbctune._rigorous._split_refine`): its enclosures hold
+at sampled states (autodiff at points), it is narrower where exactly cancelling terms widen the natural form,
+its rounding is outward, and the arb re-proof reads what the screen proved with."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import pbctune as pb
+from pbctune._certify._proof import _model_functions, _resolve, _session
+from pbctune._certify._proof_result import claim_of
+from pbctune._rigorous._split import SCREEN_BACKEND
+from pbctune._rigorous._split_forms import centered_pp, meet
+from pbctune._rigorous._split_refine import program, third_p_bounds
+
+
+@pytest.fixture(scope="module")
+def bb():
+    """The ball and beam's IDA-PBC (natural damping), its optimized certificate and a split session at its level:
+    its J is p-dependent and skew (``v^T J v`` cancels exactly), the case the centered form is for."""
+    m = pb.models
+    cl = m.ball_and_beam_ida_pbc(m.ball_and_beam(damping=[[0.2, 0.1], [0.1, 0.3]]))
+    cert = pb.certify(cl, empirical=False)
+    c = claim_of(cert, cert.best.name)
+    level = cert.best.level * (1 - 1e-6)
+    sess = _session(c["closed_loop"], c["lyapunov"], c["region"], level, None, 10**6, 0, "split")
+    return c, cert, sess
+
+
+def _boxes(pr, rng, k):
+    """Boxes of e of half-widths 1e-3..1e-2 h at offsets up to 0.6 h from x*."""
+    n = pr.n
+    c = rng.uniform(-0.6, 0.6, (k, n)) * pr.hq
+    r = np.exp(rng.uniform(np.log(1e-3), np.log(1e-2), (k, 1))) * pr.hq
+    return c - r, c + r
+
+
+def _sd(c):
+    """Sd of the session's claim as a JAX function of ``(z, theta)`` (the provers' own coordinates)."""
+    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
+    return _model_functions(c["closed_loop"], fam, c["region"].coordinates)[1]
+
+
+def _samples(rng, lo, hi, P, k):
+    """``k`` states of ``B x [-P, P]``, a quarter of them at corners of the momentum box."""
+    n = lo.shape[0]
+    e = rng.uniform(lo, hi, (k, n))
+    p = rng.uniform(-P, P, (k, n))
+    corner = rng.random(k) < 0.25
+    p[corner] = np.sign(p[corner]) * P
+    return np.hstack([e, p])
+
+
+def test_centered_hessians_enclose_autodiff_and_are_narrower(bb):
+    c, _, sess = bb
+    pr = sess.pr
+    n = pr.n
+    rng = np.random.default_rng(3)
+    lo, hi = _boxes(pr, rng, 24)
+    E = pr.enclose(lo, hi)
+    keep = ~E["drop"] & ~E["bad"]
+    assert keep.sum() >= 12
+    natural = tuple(a.copy() for a in E["CSd"])
+    pr.center(E, np.arange(len(lo)))
+    import jax
+
+    hess = jax.jit(jax.vmap(jax.hessian(_sd(c)), in_axes=(0, None)))
+    th = pr.theta
+    narrower = []
+    for k in np.nonzero(keep)[0]:
+        Z = _samples(rng, lo[k], hi[k], E["P"][k], 400)
+        H = np.asarray(hess(Z, th))[:, n:, n:]
+        clo, chi = E["CSd"][0][k], E["CSd"][1][k]
+        tol = 1e-12 * max(1.0, np.abs(H).max())
+        assert np.all((clo - tol <= H) & (H <= chi + tol)), k
+        # the kept enclosure (row 2 of raw_HSd, read by the arb re-proof) is the centered one
+        assert np.array_equal(E["raw_HSd"][0][k, 2, n:, n:], clo) and np.array_equal(E["raw_HSd"][1][k, 2, n:, n:], chi)
+        # never wider than the natural form (they are met)
+        assert np.all(clo >= natural[0][k]) and np.all(chi <= natural[1][k])
+        narrower.append(np.max(natural[1][k] - natural[0][k]) / np.max(chi - clo))
+    # measured: 3-800x narrower on these boxes; the ones the form is taken on gain at least 2x
+    assert np.max(narrower) > 10, narrower
+    assert np.median(narrower) > 2, narrower
+
+
+@pytest.mark.parametrize("fourth", [False, True])
+def test_third_derivative_bounds_enclose_autodiff(bb, fourth):
+    import jax
+    import jax.numpy as jnp
+
+    c, _, sess = bb
+    pr = sess.pr
+    n = pr.n
+    Sd = _sd(c)
+
+    def third(z, th):
+        return jax.jacfwd(jax.hessian(lambda p: Sd(jnp.concatenate([z[:n], p]), th)))(z[n:])
+
+    f3 = jax.jit(jax.vmap(third, in_axes=(0, None)))
+    rng = np.random.default_rng(4)
+    lo, hi = _boxes(pr, rng, 8)
+    P = np.full((8, n), 0.05)
+    L, H = np.hstack([lo, -P]), np.hstack([hi, P])
+    T = third_p_bounds(pr, L, H, SCREEN_BACKEND, fourth)
+    plain = third_p_bounds(pr, L, H, SCREEN_BACKEND)
+    for k in range(8):
+        Z = _samples(rng, lo[k], hi[k], P[k], 300)
+        V = np.asarray(f3(Z, pr.theta))
+        tol = 1e-11 * max(1.0, np.abs(V).max())
+        assert np.all((T[0][k] - tol <= V) & (V <= T[1][k] + tol)), k
+    if fourth:  # the slopes' mean-value form: measured 0.07 -> 3e-5 on a box 1e-3 wide
+        assert np.median(np.max(plain[1] - plain[0], axis=(1, 2, 3)) / np.max(T[1] - T[0], axis=(1, 2, 3))) > 5
+    assert program(pr.base, "third", n) is program(pr.base, "third", n)  # traced once
+
+
+def test_centered_pp_rounds_outward_and_meet_flags_empty():
+    H0 = (np.array([[[1.0]]]), np.array([[[1.0]]]))
+    T = (np.array([[[[-2.0]]]]), np.array([[[[3.0]]]]))
+    P = np.array([[0.1]])
+    lo, hi = centered_pp(H0, T, P)
+    assert lo[0, 0, 0] <= 1.0 - 0.3 and hi[0, 0, 0] >= 1.0 + 0.3  # 1 + [-3, 3] * 0.1, outward
+    assert lo[0, 0, 0] > 1.0 - 0.3 - 1e-14 and hi[0, 0, 0] < 1.0 + 0.3 + 1e-14
+    lo, hi = centered_pp(H0, (T[0] * np.nan, T[1]), P)  # a slope not enclosed: no bound from the form
+    assert lo[0, 0, 0] == -np.inf and hi[0, 0, 0] == np.inf
+    a = (np.array([0.0, 0.0]), np.array([1.0, 1.0]))
+    b = (np.array([0.5, 2.0]), np.array([2.0, 3.0]))
+    m = meet(a, b)
+    assert m[0][0] == 0.5 and m[1][0] == 1.0 and np.isnan(m[0][1]) and np.isnan(m[1][1])
+
+
+def test_ball_and_beam_rate_proven_and_arb_agrees(bb):
+    """A rate of the ball and beam's optimized certificate is proven (before the centered form no rate was: 94 %
+    of the boxes failed at any alpha), every leaf the screen passed is re-proven by arb (the near leaves' p
+    bounds are taken with the box's Hessians, not the hull's), and no sampled state of the set decays slower."""
+    c, cert, sess = bb
+    alpha = 0.004
+    st, kinds, _ = sess.screen(alpha, time.perf_counter() + 240)
+    assert st == "proven"
+    pr = sess.pr
+    res = pr.confirm_tree(sess.tree, kinds, alpha, sess.level, sess.k1_floor)
+    assert res["ok"].all()
+    assert np.any(sess.tree.E["c_done"] & (kinds != "drop"))
+    rng = np.random.default_rng(0)
+    Z = rng.uniform(-1, 1, (200_000, pr.d)) * pr.h * rng.choice([1.0, 0.3, 0.05], (200_000, 1))
+    S, Sd = (np.asarray(v) for v in pr.point(Z, pr.theta))
+    inside = (S <= sess.level) & (S > 0)
+    assert inside.sum() > 10_000
+    assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 0)
+    assert alpha < cert.best.rate
