@@ -73,7 +73,8 @@ def centered_pp(H0, T, P):
     ``H0`` (lo, hi) (K, n, n): ``Hess_pp`` on ``B x {0}``; ``T`` (lo, hi) (K, n, n, n): ``d/dp_l Hess_pp`` on
     ``B x [-P, P]`` (last axis ``l``); ``P`` (K, n). Valid by the mean-value theorem in ``p`` along the segment
     from ``(e, 0)`` to ``(e, p)``, which stays in the box. Rounded outward: the sum of ``n`` products is within
-    ``gamma_n`` of its value, widened by ``2 n`` units and one ulp. NaN or infinite ``T``: ``(-inf, inf)``.
+    ``gamma_n`` of its value (and ``n`` half subnormal units below the normal range), widened by ``2 n`` units,
+    ``n`` subnormal units and one ulp. NaN or infinite ``T``: ``(-inf, inf)``.
 
     Why: terms of ``Sd`` that cancel exactly (``v^T J v`` with ``J`` skew; the Coriolis part of ``grad_q H^T
     qdot - qdot^T grad_q H``) are enclosed as products of intervals that do not cancel, so the natural
@@ -83,7 +84,7 @@ def centered_pp(H0, T, P):
     n = T[0].shape[-1]
     mag = _absmax(*T)
     rad = np.einsum("kijl,kl->kij", mag, np.abs(P))
-    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52), np.inf)
+    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52) + n * 2.0**-1074, np.inf)  # (and subnormal errors)
     rad = np.where(np.isfinite(rad), rad, np.inf)
     return np.nextafter(H0[0] - rad, -np.inf), np.nextafter(H0[1] + rad, np.inf)
 

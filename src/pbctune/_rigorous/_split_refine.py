@@ -136,7 +136,7 @@ def third_p_bounds(pr, L, H, bk_cls, fourth=False):
     )
     F4 = _program_bounds(pr, program(pr.base, "fourth", n), L, H, bk_cls, (n, n, n, n))
     rad = np.einsum("kijlm,km->kijl", np.maximum(np.abs(F4[0]), np.abs(F4[1])), r)
-    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52), np.inf)
+    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52) + n * 2.0**-1074, np.inf)  # as in `centered_pp`
     rad = np.where(np.isfinite(rad), rad, np.inf)
     mv = meet((T[0][k], T[1][k]), (np.nextafter(Tm[0] - rad, -np.inf), np.nextafter(Tm[1] + rad, np.inf)))
     out = (T[0].copy(), T[1].copy())
