@@ -150,3 +150,40 @@ def test_ball_and_beam_rate_proven_and_arb_agrees(bb):
     assert inside.sum() > 10_000
     assert np.all(Sd[inside] + 2 * alpha * S[inside] <= 0)
     assert alpha < cert.best.rate
+
+
+def test_second_order_value_forms_enclose_and_are_narrower(bb):
+    """The value forms at p = 0 (``s0``, ``sd0``) meet the second-order form ``v(m) + g(m)^T d + d^T H d / 2``
+    (`mv_value` with the box's Hessians): they hold at sampled states of ``B x {0}``, and the second-order form
+    is narrower than the mean-value one on these boxes (measured: 3x on ball-and-beam boxes 0.06 h wide)."""
+    import jax
+
+    from pbctune._rigorous._split_forms import mv_value
+
+    c, _, sess = bb
+    pr = sess.pr
+    n = pr.n
+    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
+    S, Sd = (
+        jax.jit(jax.vmap(f, in_axes=(0, None)))
+        for f in _model_functions(c["closed_loop"], fam, c["region"].coordinates)
+    )
+    rng = np.random.default_rng(8)
+    lo, hi = _boxes(pr, rng, 16)
+    hi = lo + 6 * (hi - lo)  # wider boxes: up to 0.06 h
+    E = pr.enclose(lo, hi)
+    for k in range(len(lo)):
+        Z = np.hstack([rng.uniform(lo[k], hi[k], (500, n)), np.zeros((500, n))])
+        for f, key in ((S, "s0"), (Sd, "sd0")):
+            v = np.asarray(f(Z, pr.theta))
+            tol = 1e-13 * max(1.0, np.abs(v).max())
+            assert np.all((E[key][0][k] - tol <= v) & (v <= E[key][1][k] + tol)), (k, key)
+    m = 0.5 * (lo + hi)
+    r = np.nextafter(np.maximum(hi - m, m - lo), np.inf)
+    rows = E["raw_Sd"], E["raw_gSd"], E["raw_HSd"]
+    v = tuple(np.concatenate([a[:, 0], a[:, 1]]) for a in rows[0])
+    g = tuple(np.concatenate([a[:, 0], a[:, 1]]) for a in rows[1])
+    Hb = tuple(a[:, 0] for a in rows[2])
+    first, second = mv_value(v, g, r, n), mv_value(v, g, r, n, Hb)
+    assert np.all(second[0] >= first[0]) and np.all(second[1] <= first[1])
+    assert np.median((first[1] - first[0]) / (second[1] - second[0])) > 1.5

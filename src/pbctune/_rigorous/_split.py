@@ -238,18 +238,18 @@ class SplitProver:
         if faces:
             E["fj"], E["fs"] = fj, fs
 
-        def value(v, g):  # natural form on the box intersected with the mean-value form
-            return mv_value(v, g, r, n)
+        def value(v, g, Hm):  # natural form on the box met with the mean-value and second-order forms
+            return mv_value(v, g, r, n, sl(Hm, e_rows))
 
         def pgrad(g, Hm):  # grad_p at p_hat, the same (Hessian on e's rows); 0 in the face's fixed coordinate
             out = mv_pgrad(g, sl(Hm, e_rows), r, n)
             return np.where(free, out[0], 0.0), np.where(free, out[1], 0.0)
 
-        E["s0"], E["bS"] = value(S, gS), pgrad(gS, HS)
+        E["s0"], E["bS"] = value(S, gS, HS), pgrad(gS, HS)
         # the bisection's choice (`split`): how much each e coordinate adds to the mean-value forms' width
         E["smear"] = _row_scaled(_absmax(*sl(gS, box, slice(0, n))) * r)
         if not faces:
-            E["sd0"], E["bSd"] = value(Sd, gSd), pgrad(gSd, HSd)
+            E["sd0"], E["bSd"] = value(Sd, gSd, HSd), pgrad(gSd, HSd)
             E["smear"] = E["smear"] + _row_scaled(_absmax(*sl(gSd, box, slice(0, n))) * r)
         # the near test's blocks, on the hull (NaN where not near; none on faces)
         for key, Hm in () if faces else (("HS", HS), ("HSd", HSd)):

@@ -362,11 +362,13 @@ def _leaf(D, t, kind, A2, C, k1_floor):
     )
     R = [arb(0, float(x)) for x in r[t]]
 
-    def val(v, g):
-        mv = v[K + t] + sum((g[t, j] * R[j] for j in range(n)), arb(0))
-        return _meet(v[t], mv)
-
     box = 0 if D.s_only else 3 * K  # the rows of the Hessians on the box at p_hat (near leaves: not the hull's)
+
+    def val(v, g, H):  # natural, mean-value and second-order forms (`mv_value`)
+        mv = v[K + t] + sum((g[t, j] * R[j] for j in range(n)), arb(0))
+        so = v[K + t] + sum((g[K + t, j] * R[j] for j in range(n)), arb(0)) + _quad(H[box + t], R, n)
+        out = _meet(v[t], mv)
+        return None if out is None else _meet(out, so)
 
     def pg(g, H) -> list:
         out = []
@@ -378,8 +380,8 @@ def _leaf(D, t, kind, A2, C, k1_floor):
             out.append(_meet(g[t, n + i], mv))
         return out
 
-    s0, bS = val(S, gS), pg(gS, HS)
-    sd0, bSd = (None, []) if D.s_only else (val(Sd, gSd), pg(gSd, HSd))  # faces and drops: S alone, no Sd
+    s0, bS = val(S, gS, HS), pg(gS, HS)
+    sd0, bSd = (None, []) if D.s_only else (val(Sd, gSd, HSd), pg(gSd, HSd))  # faces and drops: S alone, no Sd
     if s0 is None or (sd0 is None and not D.s_only) or any(x is None for x in [*bS, *bSd]):
         return None
     babs = [arb(abs(x).upper()) for x in bS]
@@ -429,6 +431,10 @@ def _leaf(D, t, kind, A2, C, k1_floor):
         vals = []
         for v, g, Hm in ((X.S, X.gS, X.HS), (X.Sd, X.gSd, X.HSd)):
             mv = v[1] + sum((g[0, j] * Rr[j] for j in range(n)), arb(0))
+            so = v[1] + sum((g[1, j] * Rr[j] for j in range(n)), arb(0)) + _quad(Hm[0], Rr, n)
+            mv = _meet(mv, so)
+            if mv is None:
+                return None
             grads = [
                 _meet(g[0, n + i], g[1, n + i] + sum((Hm[0, n + i, j] * Rr[j] for j in range(n)), arb(0)))
                 for i in range(n)
@@ -438,6 +444,13 @@ def _leaf(D, t, kind, A2, C, k1_floor):
             return None
         around = (vals[0][0], vals[1][0], vals[0][1], vals[1][1])
     return _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor, around)
+
+
+def _quad(H, R, n):
+    """``d^T H_ee d / 2`` for ``d`` in the balls ``R`` about 0 (the second-order form's remainder)."""
+    from flint import arb
+
+    return arb(0.5) * sum((H[i, j] * R[i] * R[j] for i in range(n) for j in range(n)), arb(0))
 
 
 def _near_leaf(D, t, CS, CV, A2, k1_floor):

@@ -54,7 +54,7 @@ def shift_forms(pr, E, idx, bk_cls):
     (HS, HSd), b2 = pr._eval(pr.base.J2, *pr._full(ln, hn, p0, p0), bk_cls)
     k = len(need)
     E["bad_h"][need] = b0[:k] | b0[k:] | b1[:k] | b1[k:] | b2 | ~fin
-    for key, v in (("s0h", mv_value(S, gS, r, n)), ("sd0h", mv_value(Sd, gSd, r, n))):
+    for key, v in (("s0h", mv_value(S, gS, r, n, HS)), ("sd0h", mv_value(Sd, gSd, r, n, HSd))):
         E[key][0][need], E[key][1][need] = v
     for key, v in (("bSh", mv_pgrad(gS, HS, r, n)), ("bSdh", mv_pgrad(gSd, HSd, r, n))):
         E[key][0][need], E[key][1][need] = v
