@@ -131,6 +131,7 @@ def test_centered_pp_rounds_outward_and_meet_flags_empty():
     assert m[0][0] == 0.5 and m[1][0] == 1.0 and np.isnan(m[0][1]) and np.isnan(m[1][1])
 
 
+@pytest.mark.slow  # 35-50 s: a whole proof (the enclosure tests above run by default)
 def test_ball_and_beam_rate_proven_and_arb_agrees(bb):
     """A rate of the ball and beam's optimized certificate is proven (before the centered form no rate was: 94 %
     of the boxes failed at any alpha), every leaf the screen passed is re-proven by arb (the near leaves' p
