@@ -25,8 +25,8 @@ from ._bnb import _prove_lower
 from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
-from ._split_forms import centered_pp, face_reach, meet
-from ._split_refine import FOURTH_MAX_N, third_p_bounds
+from ._split_forms import face_reach
+from ._split_refine import centered_hessians
 
 __all__ = ["confirm_chunk", "screen_enclosures", "LAM_SHARE"]
 
@@ -253,12 +253,12 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=N
             out[ni] = b[2 * K :]
             return out
 
-        if centered is not None and np.any(centered):  # the first rows (at p_hat = 0) contain B x {0}
+        if centered is not None and np.any(centered):  # as the screen took it (`center_pp`), from the same rows
             HSdb = tuple(np.array(a) for a in HSdb)
             k, pp = np.nonzero(centered)[0], (slice(pr.n, None), slice(pr.n, None))
-            T = third_p_bounds(pr, L2[K + k], H2[K + k], SoundIntervalBackend, pr.n <= FOURTH_MAX_N)
-            c = centered_pp(tuple(box_rows(a)[k][(slice(None),) + pp] for a in HSdb), T, P[k])
-            c = meet(c, tuple(a[K + k][(slice(None),) + pp] for a in HSdb))
+            H0 = tuple(box_rows(a)[k][(slice(None),) + pp] for a in HSdb)
+            nat = tuple(a[K + k][(slice(None),) + pp] for a in HSdb)
+            c = centered_hessians(pr, lo[k], hi[k], P[k], H0, nat, SoundIntervalBackend)
             for a, v in zip(HSdb, c):
                 a[(K + k,) + pp] = v
         out["Sd"], out["gSd"] = per_leaf(Sd, 2), per_leaf(gSd, 2)

@@ -18,6 +18,7 @@ __all__ = [
     "mv_value",
     "newton_p",
     "one_p_form",
+    "outward_radius",
     "split_score",
 ]
 
@@ -91,12 +92,18 @@ def centered_pp(H0, T, P):
     enclosure over ``[-P, P]`` keeps a width of order ``P`` however small ``B`` is (ball and beam: 0.032
     against a true range of 4e-6 on a box 1e-3 wide); here that width is of order ``|B| P``.
     """
-    n = T[0].shape[-1]
-    mag = _absmax(*T)
-    rad = np.einsum("kijl,kl->kij", mag, np.abs(P))
-    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52) + n * 2.0**-1074, np.inf)  # (and subnormal errors)
-    rad = np.where(np.isfinite(rad), rad, np.inf)
+    rad = outward_radius(T, np.abs(P))
     return np.nextafter(H0[0] - rad, -np.inf), np.nextafter(H0[1] + rad, np.inf)
+
+
+def outward_radius(G, r):
+    """Upper bounds of ``sum_l |G_..l| r_l`` over the last axis of the enclosures ``G`` (lo, hi) (K, ..., n), with
+    ``r`` (K, n) >= 0: within ``gamma_n`` of the float sum (and ``n`` half subnormal units below the normal
+    range), so widened by ``2 n`` units, ``n`` subnormal units and one ulp; infinite where not finite."""
+    n = r.shape[1]
+    rad = np.einsum("k...l,kl->k...", _absmax(*G), r)
+    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52) + n * 2.0**-1074, np.inf)
+    return np.where(np.isfinite(rad), rad, np.inf)
 
 
 def meet(a, b):

@@ -15,9 +15,9 @@ import numpy as np
 
 from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate, make_closed_jaxpr
-from ._split_forms import centered_pp, meet, mv_pgrad, mv_value
+from ._split_forms import centered_pp, meet, mv_pgrad, mv_value, outward_radius
 
-__all__ = ["center_pp", "program", "shift_forms", "third_p_bounds"]
+__all__ = ["center_pp", "centered_hessians", "program", "shift_forms", "third_p_bounds"]
 
 
 def shift_forms(pr, E, idx, bk_cls):
@@ -135,9 +135,7 @@ def third_p_bounds(pr, L, H, bk_cls, fourth=False):
         pr, program(pr.base, "third", n), np.hstack([m, L[:, n:]]), np.hstack([m, H[:, n:]]), bk_cls, (n, n, n)
     )
     F4 = _program_bounds(pr, program(pr.base, "fourth", n), L, H, bk_cls, (n, n, n, n))
-    rad = np.einsum("kijlm,km->kijl", np.maximum(np.abs(F4[0]), np.abs(F4[1])), r)
-    rad = np.nextafter(rad * (1.0 + 2.0 * (n + 1) * 2.0**-52) + n * 2.0**-1074, np.inf)  # as in `centered_pp`
-    rad = np.where(np.isfinite(rad), rad, np.inf)
+    rad = outward_radius(F4, r)
     mv = meet((T[0][k], T[1][k]), (np.nextafter(Tm[0] - rad, -np.inf), np.nextafter(Tm[1] + rad, np.inf)))
     out = (T[0].copy(), T[1].copy())
     out[0][k], out[1][k] = mv
@@ -146,6 +144,30 @@ def third_p_bounds(pr, L, H, bk_cls, fourth=False):
 
 def _radius(v):
     return np.max(0.5 * (v[1] - v[0]), axis=(-1, -2))
+
+
+def centered_hessians(pr, lo, hi, P, H0, nat, bk_cls):
+    """``Hess_pp Sd`` on ``B x [-P, P]`` (K, n, n): ``nat`` (its natural enclosure) met with the centered form
+    around ``B x {0}`` (base ``H0``) where ``nat`` is `WRAP_RATIO` times wider than the base; the slopes'
+    mean-value form in ``e`` where the first try is still that much wider (``n <= FOURTH_MAX_N``). The screen
+    (`center_pp`) and the arb re-proof's fallback evaluation take it from here, so they agree."""
+    n = pr.n
+    base_rad = _radius(H0)
+    k = np.nonzero(_radius(nat) > WRAP_RATIO * base_rad)[0]
+    out = (np.array(nat[0]), np.array(nat[1]))
+    if not len(k):
+        return out
+    Pk, H0k = P[k], (H0[0][k], H0[1][k])
+    L, H = np.hstack([lo[k], -Pk]), np.hstack([hi[k], Pk])
+    c = meet(centered_pp(H0k, third_p_bounds(pr, L, H, bk_cls), Pk), (out[0][k], out[1][k]))
+    more = (_radius(c) > WRAP_RATIO * base_rad[k]) if n <= FOURTH_MAX_N else np.zeros(len(k), bool)
+    if more.any():
+        j = np.nonzero(more)[0]
+        T4 = third_p_bounds(pr, L[j], H[j], bk_cls, True)
+        c4 = meet(centered_pp((H0k[0][j], H0k[1][j]), T4, Pk[j]), (c[0][j], c[1][j]))
+        c[0][j], c[1][j] = c4
+    out[0][k], out[1][k] = c
+    return out
 
 
 def center_pp(pr, E, idx, bk_cls):
@@ -164,22 +186,10 @@ def center_pp(pr, E, idx, bk_cls):
     n = pr.n
     need = np.asarray(idx)[~E["c_done"][idx] & ~E["drop"][idx] & ~E["bad"][idx]]
     E["c_done"][idx] = True
-    H0 = tuple(a[need] for a in E["H0pp"])
-    base_rad = _radius(H0)
-    need_c = _radius(tuple(a[need] for a in E["CSd"])) > WRAP_RATIO * base_rad
-    need, H0, base_rad = need[need_c], tuple(a[need_c] for a in H0), base_rad[need_c]
     if not len(need):
         return
-    P = E["P"][need]
-    L, H = pr._full(E["lo"][need], E["hi"][need], -P, P)
-    nat = tuple(a[need] for a in E["CSd"])
-    c = meet(centered_pp(H0, third_p_bounds(pr, L, H, bk_cls), P), nat)
-    more = (_radius(c) > WRAP_RATIO * base_rad) if n <= FOURTH_MAX_N else np.zeros(len(need), bool)
-    if more.any():
-        k = np.nonzero(more)[0]
-        T4 = third_p_bounds(pr, L[k], H[k], bk_cls, True)
-        c4 = meet(centered_pp((H0[0][k], H0[1][k]), T4, P[k]), (c[0][k], c[1][k]))
-        c[0][k], c[1][k] = c4
+    H0, nat = (tuple(a[need] for a in E[key]) for key in ("H0pp", "CSd"))
+    c = centered_hessians(pr, E["lo"][need], E["hi"][need], E["P"][need], H0, nat, bk_cls)
     E["CSd"][0][need], E["CSd"][1][need] = c
     if "raw_HSd" in E and issubclass(bk_cls, SoundIntervalBackend):  # row 2 (B x [-P, P]), its pp block
         for b in range(2):
