@@ -458,3 +458,35 @@ def test_vectorized_sin_cos_enclose_the_true_values():
 def test_sound_backend_refuses_a_function_it_cannot_prove():
     with pytest.raises(TypeError, match="no arb counterpart"):
         SoundIntervalBackend(1)._fn_bounds(np.arctan, np.array([0.5]))
+
+
+def test_repeated_equations_are_run_once_with_the_same_enclosures(monkeypatch):
+    """Common subexpressions (`_plan_uncached`): a traced Hessian repeats ``sin`` and products of the same inputs;
+    the shared plan runs fewer equations and gives bit-identical enclosures to running every equation."""
+    from pbctune._rigorous import _subprogram as _jaxpr
+
+    def f(z):
+        return jnp.sin(z[0]) * jnp.cos(z[1]) ** 2 + 9.81 * jnp.sin(z[0]) * z[1] + jnp.sin(z[0]) * jnp.sin(z[0])
+
+    J = make_closed_jaxpr(jax.hessian(f), jnp.zeros(2))
+    shared, _ = _jaxpr._plan_uncached(J.jaxpr, J.jaxpr.outvars)
+    every, _ = _jaxpr._plan_uncached(J.jaxpr, J.jaxpr.outvars, share=False)
+    assert len(shared) < 0.8 * len(every), (len(shared), len(every))
+    rng = np.random.default_rng(0)
+    lo = rng.uniform(-2, 2, (64, 2))
+    hi = lo + rng.uniform(0, 0.3, (64, 2))
+    out = {}
+    for share in (True, False):
+        _jaxpr._LIVE.clear()
+        monkeypatch.setattr(_jaxpr, "_plan_uncached", lambda j, w, s=share, f=_jaxpr._plan_uncached: f(j, w, s))
+        bk = SoundIntervalBackend(64)
+        (H,) = evaluate(J, bk, [bk.from_bounds(lo, hi)])
+        out[share] = bk.bounds(H)
+        monkeypatch.undo()
+    _jaxpr._LIVE.clear()
+    for a, b in zip(out[True], out[False]):
+        assert np.array_equal(a, b)
+    # and they enclose the true Hessian at points of the boxes
+    z = lo + rng.uniform(0, 1, lo.shape) * (hi - lo)
+    Ht = np.asarray(jax.vmap(jax.hessian(f))(z))
+    assert np.all((out[True][0] <= Ht) & (Ht <= out[True][1]))

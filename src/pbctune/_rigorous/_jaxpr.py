@@ -14,7 +14,8 @@ leading batch axis (one entry per box). Three kinds of values flow through:
   ``select_n`` on an undecided predicate returns the hull of the branches
   (an enclosure of the program's piecewise value).
 
-Equations whose outputs are not needed are skipped (dead-code elimination).
+Equations whose outputs are not needed are skipped (dead-code elimination), and an equation that repeats
+an earlier one (same primitive, parameters and inputs) is not run again (common subexpressions).
 A primitive without a rule raises `UnsupportedPrimitiveError`, naming it.
 """
 
@@ -27,7 +28,7 @@ from jax.extend.core import Literal
 
 from .._errors import PbcError
 from ._interval import Interval
-from ._subprogram import _live_uncached
+from ._subprogram import _live
 
 __all__ = ["evaluate", "UnsupportedPrimitiveError", "supported_primitives", "make_closed_jaxpr"]
 
@@ -505,22 +506,6 @@ def register(name: str, rule: Callable) -> None:
 
 
 # --------------------------------------------------------------------------- driver
-_LIVE: dict = {}
-
-
-def _live(jaxpr, wanted):
-    """Indices of the equations needed for the outputs ``wanted`` (backward liveness), cached per program."""
-    key = (id(jaxpr), tuple(id(v) for v in wanted))
-    hit = _LIVE.get(key)
-    if hit is not None and hit[0] is jaxpr:
-        return hit[1]
-    if len(_LIVE) > 4096:
-        _LIVE.clear()
-    keep = _live_uncached(jaxpr, wanted)
-    _LIVE[key] = (jaxpr, keep, list(wanted))  # the references keep the ids valid
-    return keep
-
-
 def _read(env, v):
     if isinstance(v, Literal):
         return np.asarray(v.val)
@@ -540,8 +525,8 @@ def _run(ctx, jaxpr, consts, args, wanted=None):
     for v, a in zip(jaxpr.invars, args):
         env[v] = a
     outvars = jaxpr.outvars if wanted is None else [jaxpr.outvars[i] for i in wanted]
-    for k in _live(jaxpr, outvars):
-        eqn = jaxpr.eqns[k]
+    steps, outs = _live(jaxpr, outvars)
+    for eqn, invars in steps:
         name = eqn.primitive.name
         rule = _RULES.get(name)
         if rule is None:
@@ -551,14 +536,14 @@ def _run(ctx, jaxpr, consts, args, wanted=None):
                 f"{', '.join(supported_primitives())}), or register a sound enclosure rule with "
                 "pbctune._rigorous._jaxpr.register."
             )
-        ins = [_read(env, v) for v in eqn.invars]
+        ins = [_read(env, v) for v in invars]
         out = rule(ctx, eqn, ins)
         if eqn.primitive.multiple_results:
             for v, o in zip(eqn.outvars, out):
                 env[v] = o
         else:
             env[eqn.outvars[0]] = out
-    return [_read(env, v) for v in outvars]
+    return [_read(env, v) for v in outs]
 
 
 def evaluate(closed_jaxpr, backend, args: Sequence[Any], outputs: Optional[Sequence[int]] = None) -> list:

@@ -1,8 +1,11 @@
-"""Parts of one traced program: `sub_program` keeps the equations that some of its outputs need."""
+"""Parts of one traced program: `sub_program` keeps the equations that some of its outputs need; `_live` is the
+interpreter's plan (those equations, each common subexpression once)."""
 
 from __future__ import annotations
 
 from typing import Sequence
+
+import numpy as np
 
 __all__ = ["sub_program"]
 
@@ -33,3 +36,89 @@ def sub_program(closed_jaxpr, outputs: Sequence[int]):
     outvars = [jx.outvars[i] for i in outputs]
     keep = _live_uncached(jx, outvars)
     return ClosedJaxpr(jx.replace(outvars=outvars, eqns=[jx.eqns[k] for k in keep]), closed_jaxpr.consts)
+
+
+_LIVE: dict = {}
+
+
+def _param_key(v, depth=0):
+    """A hashable stand-in for an equation parameter, equal only for equal parameters; raises TypeError where
+    it cannot tell (the equation then stays unshared)."""
+    if depth > 8:
+        raise TypeError("too deep")
+    if isinstance(v, np.ndarray):
+        return ("nd", v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, (tuple, list)):
+        return (type(v).__name__,) + tuple(_param_key(x, depth + 1) for x in v)
+    if isinstance(v, dict):
+        return ("dict",) + tuple(sorted((k, _param_key(x, depth + 1)) for k, x in v.items()))
+    if isinstance(v, (bool, int, float, str, type(None), np.dtype, np.generic)):
+        return (type(v).__name__, v)
+    hash(v)  # other objects (jaxprs, shardings, functions) by identity: equal objects are the same object
+    return ("id", id(v))
+
+
+def _literal_key(v):  # a jaxpr Literal
+    a = np.asarray(v.val)
+    return ("lit", a.dtype.str, a.shape, a.tobytes())
+
+
+def _plan_uncached(jaxpr, wanted, share: bool = True):
+    """The equations to run for the outputs ``wanted``: ``(steps, outs)``, ``steps`` a list of ``(eqn, invars)``
+    and ``outs`` the variables holding the outputs.
+
+    Equations that repeat an earlier one (the same primitive, parameters and inputs) are not run again: their
+    outputs are the earlier one's (common subexpressions). Traced derivatives repeat much (a Pelican program of
+    1,838 equations computed ``sin`` of the same angle 24 times), and every equation costs the interpreter
+    tens of microseconds whatever the batch. Sound: a primitive is a function of its inputs and parameters, and
+    an enclosure of the same computation is as valid once as twice. Equations with effects are never shared.
+    Then backward liveness on the shared program. ``share=False``: liveness alone (the tests' reference).
+    """
+    from jax.extend.core import Literal, Var
+
+    rep: dict = {}
+    seen: dict = {}
+
+    def canon(v):
+        return rep.get(v, v) if isinstance(v, Var) else v
+
+    dup = [False] * len(jaxpr.eqns)
+    for k, e in enumerate(jaxpr.eqns):
+        if e.effects or not share:
+            continue
+        try:
+            ins = tuple(_literal_key(v) if isinstance(v, Literal) else ("v", id(canon(v))) for v in e.invars)
+            key = (e.primitive.name, ins, _param_key(dict(e.params)))
+            hash(key)
+        except TypeError:
+            continue
+        first = seen.get(key)
+        if first is None:
+            seen[key] = e
+            continue
+        dup[k] = True
+        for a, b in zip(e.outvars, first.outvars):
+            rep[a] = canon(b)
+    outs = [canon(v) for v in wanted]
+    need = {v for v in outs if isinstance(v, Var)}
+    keep = []
+    for k in range(len(jaxpr.eqns) - 1, -1, -1):
+        e = jaxpr.eqns[k]
+        if not dup[k] and (e.effects or any(o in need for o in e.outvars)):
+            keep.append(k)
+            need.update(canon(v) for v in e.invars if isinstance(v, Var))
+    steps = [(jaxpr.eqns[k], [canon(v) for v in jaxpr.eqns[k].invars]) for k in keep[::-1]]
+    return steps, outs
+
+
+def _live(jaxpr, wanted):
+    """`_plan_uncached`, cached per program and outputs."""
+    key = (id(jaxpr), tuple(id(v) for v in wanted))
+    hit = _LIVE.get(key)
+    if hit is not None and hit[0] is jaxpr:
+        return hit[1]
+    if len(_LIVE) > 4096:
+        _LIVE.clear()
+    plan = _plan_uncached(jaxpr, wanted)
+    _LIVE[key] = (jaxpr, plan, list(wanted))  # the references keep the ids valid
+    return plan
