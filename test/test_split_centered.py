@@ -188,3 +188,56 @@ def test_second_order_value_forms_enclose_and_are_narrower(bb):
     first, second = mv_value(v, g, r, n), mv_value(v, g, r, n, Hb)
     assert np.all(second[0] >= first[0]) and np.all(second[1] <= first[1])
     assert np.median((first[1] - first[0]) / (second[1] - second[0])) > 1.5
+
+
+def _gauss01(k):
+    """Gauss-Legendre nodes and weights on [0, 1] (exact for polynomials of degree < 2 k)."""
+    x, w = np.polynomial.legendre.leggauss(k)
+    return 0.5 * (x + 1), 0.5 * w
+
+
+def test_averaged_hull_blocks_enclose_the_near_tests_integrals_and_are_narrower(bb):
+    """`center_hull`: the near test's blocks ``2 int (1 - t) Hess_ee(t e) dt`` and ``int Hess_pe(t e) dt`` (``p =
+    0``) of S and Sd, by quadrature of autodiff Hessians at sampled ``e`` of each box, lie in the blocks the screen
+    keeps (and hands to arb, row 3), which are much narrower than the Hessians' natural range on the hull."""
+    import jax
+
+    from pbctune._certify._proof import _model_functions
+
+    c, _, sess = bb
+    pr = sess.pr
+    n = pr.n
+    rng = np.random.default_rng(5)
+    cen = rng.uniform(-0.12, 0.12, (24, n)) * pr.hq
+    r = np.exp(rng.uniform(np.log(2e-3), np.log(2e-2), (24, 1))) * pr.hq
+    lo, hi = cen - r, cen + r
+    E = pr.enclose(lo, hi)
+    ok = E["near"] & ~E["bad_hull"] & ~E["drop"] & ~E["bad"]
+    assert ok.sum() >= 12
+    keys = ("HS_ee", "HS_pe", "HSd_ee", "HSd_pe")
+    natural = {key: tuple(a.copy() for a in E[key]) for key in keys}
+    pr.center(E, np.arange(len(lo)))
+    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
+    fS, fSd = _model_functions(c["closed_loop"], fam, c["region"].coordinates)
+    hess = [jax.jit(jax.vmap(jax.hessian(f), in_axes=(0, None))) for f in (fS, fSd)]
+    tq, wq = _gauss01(12)
+    ratios = []
+    for k in np.nonzero(ok)[0]:
+        e = rng.uniform(lo[k], hi[k], (30, n))
+        e[:4] = np.where(rng.random((4, n)) < 0.5, lo[k], hi[k])  # corners too
+        Z = np.concatenate([np.hstack([t * e, np.zeros_like(e)]) for t in tq])  # (12 * 30, 2n)
+        for f, name in zip(hess, ("HS", "HSd")):
+            H = np.asarray(f(Z, pr.theta)).reshape(len(tq), len(e), 2 * n, 2 * n)
+            ee = np.einsum("t,tkij->kij", 2 * wq * (1 - tq), H[:, :, :n, :n])
+            pe = np.einsum("t,tkij->kij", wq, H[:, :, n:, :n])
+            for val, key in ((ee, name + "_ee"), (pe, name + "_pe")):
+                blo, bhi = E[key][0][k], E[key][1][k]
+                tol = 1e-10 * max(1.0, np.abs(val).max())
+                assert np.all((blo - tol <= val) & (val <= bhi + tol)), (k, key)
+            rows = slice(0, n), slice(n, 2 * n)
+            for b in range(2):  # what arb reads for a near leaf: row 3, its e columns
+                for key, rr in zip((name + "_ee", name + "_pe"), rows):
+                    assert np.array_equal(E["raw_" + name][b][k, 3, rr, :n], E[key][b][k])
+        for key in ("HSd_ee", "HSd_pe"):
+            ratios.append(np.max(E[key][1][k] - E[key][0][k]) / np.max(natural[key][1][k] - natural[key][0][k]))
+    assert np.median(ratios) < 0.75, np.median(ratios)  # measured 0.57 (the Pelican's: 0.02-0.05)

@@ -368,7 +368,9 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
     th = np.array([0.0103107])
     hS, hSd = _point_fns(cl, fam, region, jax.hessian)
     rng = np.random.default_rng(2)
-    for k in rng.choice(np.nonzero(kinds == "far")[0], size=12, replace=False):
+    tested = np.nonzero(kinds != "drop")[0]  # near and far leaves read row 2 (B x [-P, P])
+    assert len(tested) >= 12
+    for k in rng.choice(tested, size=12, replace=False):
         P = tree.E["P"][k]
         Z = np.hstack([rng.uniform(tree.lo[k], tree.hi[k], (50, n)), rng.uniform(-P, P, (50, n))])
         for f, key in ((hS, "raw_HS"), (hSd, "raw_HSd")):
@@ -388,7 +390,9 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
             assert np.array_equal(F[key][b][near, 0], tree.E[raw][b][near, 3], equal_nan=True)
             assert np.array_equal(F[key][b][~near, 0], tree.E[raw][b][~near, 0], equal_nan=True)
             assert np.array_equal(F[key][b][:, 2], tree.E[raw][b][:, 2], equal_nan=True)
-    for k in np.nonzero(near)[0][:8]:
+    # (where the screen met them with their averaged form, `center_hull`, the e columns hold the averages the near
+    # test needs, not every Hessian on the segment: `test_split_centered.py` checks those)
+    for k in np.nonzero(near & ~tree.E["c_done"])[0][:8]:
         t = rng.uniform(0, 1, (50, 1))
         e = t * rng.uniform(tree.lo[k], tree.hi[k], (50, n))  # points of the segment from 0 into the box
         Z = np.hstack([e, np.zeros((50, n))])

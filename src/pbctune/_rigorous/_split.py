@@ -73,7 +73,7 @@ from ._split_forms import (
     split_score,
     tau_search,
 )
-from ._split_refine import center_pp, shift_forms
+from ._split_refine import center_hull, center_pp, shift_forms
 
 __all__ = ["SplitProver"]
 
@@ -138,6 +138,7 @@ class SplitProver:
         self.point = base.point
         self.check_point = base.check_point
         self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
+        self._h0_cols: Optional[tuple] = None  # Sd's Hessian's e columns at 0, enclosed (`center_hull`)
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
     def _eval(self, J, lo, hi, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:
@@ -313,12 +314,15 @@ class SplitProver:
 
     def center(self, E, idx, bk_cls=None, deadline=np.inf):
         """Sd's p-Hessians on ``B x [-P, P]`` met with their centered form for the boxes ``idx`` (once each), in
-        chunks of 512 until ``deadline``: `center_pp`."""
+        chunks of 512 until ``deadline``: `center_pp`; for near boxes also its blocks on the hull with 0
+        (`center_hull`)."""
         idx = np.asarray(idx)
         for s in range(0, len(idx), 512):
             if time.perf_counter() > deadline:
                 return
-            center_pp(self, E, idx[s : s + 512], bk_cls or SCREEN_BACKEND)
+            chunk = idx[s : s + 512]
+            center_hull(self, E, chunk[~E["c_done"][chunk]], bk_cls or SCREEN_BACKEND)
+            center_pp(self, E, chunk, bk_cls or SCREEN_BACKEND)
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
     def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=None, deadline=np.inf) -> dict:

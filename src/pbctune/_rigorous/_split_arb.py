@@ -26,7 +26,7 @@ from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
 from ._split_forms import face_reach
-from ._split_refine import centered_hessians
+from ._split_refine import centered_hessians, centered_hull
 
 __all__ = ["confirm_chunk", "screen_enclosures", "LAM_SHARE"]
 
@@ -225,7 +225,8 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=N
     midpoint (K, 2); their gradients (K, 2, 2n); ``HS`` on the box (near 0: the hull with 0) at ``p_hat``, on
     B x P0, on B x [-P, P], and for the mean-value forms of the p-gradients on the box at ``p_hat`` (K, 4, 2n, 2n;
     faces and drops: B x P0 for the first two, and no others); ``HSd`` on the first, third and fourth (the second
-    repeats the first: not read), on the third met with its centered form (`center_pp`) where ``centered``;
+    repeats the first: not read), on the third met with its centered form (`center_pp`) where ``centered``, and
+    for near leaves there the first's ``e`` columns with their averaged form (`center_hull`);
     ``bad`` (K,)."""
     K = len(lo)
     elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
@@ -254,7 +255,13 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=N
             return out
 
         if centered is not None and np.any(centered):  # as the screen took it (`center_pp`), from the same rows
-            HSdb = tuple(np.array(a) for a in HSdb)
+            HSb, HSdb = tuple(np.array(a) for a in HSb), tuple(np.array(a) for a in HSdb)
+            h = np.nonzero(centered & near & ~b2b[:K])[0]  # and the near blocks on the hull (`center_hull`)
+            if len(h):
+                nat = [tuple(a[h][:, :, : pr.n] for a in v) for v in (HSb, HSdb)]
+                for v, c in zip((HSb, HSdb), centered_hull(pr, lo[h], hi[h], nat, SoundIntervalBackend)):
+                    for a, x in zip(v, c):
+                        a[h, :, : pr.n] = x
             k, pp = np.nonzero(centered)[0], (slice(pr.n, None), slice(pr.n, None))
             H0 = tuple(box_rows(a)[k][(slice(None),) + pp] for a in HSdb)
             nat = tuple(a[K + k][(slice(None),) + pp] for a in HSdb)

@@ -17,7 +17,7 @@ from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate, make_closed_jaxpr
 from ._split_forms import centered_pp, meet, mv_pgrad, mv_value, outward_radius
 
-__all__ = ["center_pp", "centered_hessians", "program", "shift_forms", "third_p_bounds"]
+__all__ = ["center_hull", "center_pp", "centered_hessians", "centered_hull", "program", "shift_forms", "third_p_bounds"]
 
 
 def shift_forms(pr, E, idx, bk_cls):
@@ -78,7 +78,10 @@ def program(base, kind: str, n: int):
     """The jaxpr of a higher derivative of ``base.Sd`` (traced once, cached on ``base``; seconds in ``trace_s``).
 
     ``"third"``: ``(z, theta) -> d/dp_l Hess_pp Sd`` (n, n, n), ``p = z[n:]``, the last axis ``l``;
-    ``"fourth"``: its derivative in ``e = z[:n]`` (n, n, n, n), the last axis ``e``'s. Forward over forward over
+    ``"fourth"``: its derivative in ``e = z[:n]`` (n, n, n, n), the last axis ``e``'s; ``"third_e"``:
+    ``d/de_k`` of the Hessians' ``e`` columns, ``d^3 S / dz_i de_j de_k`` and the same of ``Sd`` (two outputs,
+    (2n, n, n) each, the last axis ``k``), forward mode through the flat Hessian program ``base.J2``: 0.94 s to
+    trace for the Pelican against 1.62 s for ``Sd``'s alone through the model. Forward over forward over
     reverse: 1.0 s to trace the third's for the Pelican against 1.35 s for ``jacfwd(hessian)``, a third less to
     evaluate. Traced when a box first needs them: 1-4 s (`pbctune._certify._proof` counts them as setup).
     """
@@ -95,6 +98,15 @@ def program(base, kind: str, n: int):
             def fn(z, th):
                 return jax.jacfwd(jax.jacfwd(jax.grad(lambda p: Sd(jnp.concatenate([z[:n], p]), th))))(z[n:])
 
+        elif kind == "third_e":
+            hess = jaxpr_as_fun(base.J2)
+
+            def fn(z, th):
+                def cols(e):  # the e columns (2n, n) of both Hessians
+                    return tuple(h[:, :n] for h in hess(jnp.concatenate([e, z[n:]]), th))
+
+                return jax.jacfwd(cols)(z[:n])
+
         else:  # through the third's flat program: 2.3 s to trace for the ball and beam, 3.9 s through the model
             third = jaxpr_as_fun(program(base, "third", n))
 
@@ -107,11 +119,21 @@ def program(base, kind: str, n: int):
     return base.higher[key]
 
 
-def _program_bounds(pr, J, L, H, bk_cls, shape):
+def _program_bounds_all(pr, J, L, H, bk_cls, shape) -> list:
+    """Float bounds ``[(lo, hi), ...]`` of each output of ``J`` (each of ``shape`` per box) on the boxes
+    ``[L, H]``, NaN on the rows the arithmetic flagged invalid."""
     bk = bk_cls(len(L))
-    (T,) = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)])
+    outs = evaluate(J, bk, [bk.from_bounds(L, H), bk.exact(pr.theta)])
     bad = np.asarray(bk.invalid).reshape((-1,) + (1,) * len(shape))
-    return tuple(np.where(bad, np.nan, np.broadcast_to(np.asarray(a, float), (len(L),) + shape)) for a in bk.bounds(T))
+    return [
+        tuple(np.where(bad, np.nan, np.broadcast_to(np.asarray(a, float), (len(L),) + shape)) for a in bk.bounds(T))
+        for T in outs
+    ]
+
+
+def _program_bounds(pr, J, L, H, bk_cls, shape) -> tuple:
+    """`_program_bounds_all` of a program with one output."""
+    return _program_bounds_all(pr, J, L, H, bk_cls, shape)[0]
 
 
 def third_p_bounds(pr, L, H, bk_cls, fourth=False):
@@ -194,3 +216,77 @@ def center_pp(pr, E, idx, bk_cls):
     if "raw_HSd" in E and issubclass(bk_cls, SoundIntervalBackend):  # row 2 (B x [-P, P]), its pp block
         for b in range(2):
             E["raw_HSd"][b][need, 2, n:, n:] = c[b]
+
+
+def _hess0_cols(pr):
+    """Sound enclosures ``[(lo, hi), (lo, hi)]`` (2n, n) of ``S``'s and ``Sd``'s Hessians' ``e`` columns at
+    ``z = 0`` (once per prover; NaN where the arithmetic flagged the point)."""
+    if pr._h0_cols is None:
+        z = np.zeros((1, 2 * pr.n))
+        outs, bad = pr._eval(pr.base.J2, z, z, SoundIntervalBackend)
+        pr._h0_cols = [tuple(np.full((2 * pr.n, pr.n), np.nan) if bad[0] else a[0][:, : pr.n] for a in v) for v in outs]
+    return pr._h0_cols
+
+
+def _averaged(h0, T, lo, hi, wt):
+    """``h0 + sum_k wt T_k [lo_k, hi_k]`` (interval products, rounded outward; infinite where not finite)."""
+    n = lo.shape[1]
+    a, b = lo[:, None, None, :], hi[:, None, None, :]
+    prods = np.stack([T[0] * a, T[0] * b, T[1] * a, T[1] * b])
+    plo, phi = np.min(prods, axis=0) * wt, np.max(prods, axis=0) * wt  # NaN T: NaN
+    slo, shi = h0[0] + np.sum(plo, axis=-1), h0[1] + np.sum(phi, axis=-1)
+    mag = np.abs(h0[0]) + np.abs(h0[1]) + np.sum(np.maximum(np.abs(plo), np.abs(phi)), axis=-1)
+    err = mag * (2.0 * (n + 4) * 2.0**-52) + 2 * (n + 1) * 2.0**-1074
+    c = (np.nextafter(slo - err, -np.inf), np.nextafter(shi + err, np.inf))
+    ok = np.isfinite(c[0]) & np.isfinite(c[1])
+    return np.where(ok, c[0], -np.inf), np.where(ok, c[1], np.inf)
+
+
+def centered_hull(pr, lo, hi, nat, bk_cls):
+    """The near test's blocks of ``S`` and ``Sd`` (each (K, 2n, n), rows ``[ee; pe]``): ``nat`` (their natural
+    enclosures, the Hessians' ``e`` columns on the hull of ``B`` and 0 at ``p = 0``) met with their averaged
+    Taylor form around ``z = 0``.
+
+    The near test writes ``V(e, 0) = e^T Q_ee e`` with ``2 Q_ee = 2 int_0^1 (1 - t) Hess_ee(t e) dt`` and
+    ``grad_p V(e, 0) = G e`` with ``G = int_0^1 Hess_pe(t e) dt``. With ``Hess(t e) = Hess(0) + t sum_k T_k e_k``,
+    ``T_k`` the derivatives ``d/de_k`` of the columns somewhere on the segment (in their enclosure on the hull,
+    `program` "third_e"), the weights integrate to ``1/3`` and ``1/2``: ``2 Q_ee in Hess_ee(0) + (1/3) sum_k
+    T_k e_k`` and ``G in Hess_pe(0) + (1/2) sum_k T_k e_k``, with ``e_k`` in the box itself (not the hull), as
+    interval products. Only the near test reads these blocks (`SplitProver._tests`, arb's `_near_leaf`).
+
+    Why: the natural enclosure over the hull takes the Hessian's whole range between 0 and the box, and loses
+    the model's dependencies on it (the Pelican's near boxes 0.013 rad from ``q*``: ``Hess_ee Sd`` radius 8.5
+    against a true range of 2.2 over the hull, so the near test failed at 0.95 of the rate); here the blocks'
+    radius is of order ``|T| |B| + |dT| |e|^2`` (0.15 there). Rounded outward: each of the ``n + 1`` terms is
+    within one unit (and a subnormal unit) of its exact value (``1/3`` rounded included), their float sum within
+    ``gamma_n`` of its value.
+    """
+    n = pr.n
+    xl, xh = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+    Ts = _program_bounds_all(
+        pr, program(pr.base, "third_e", n), np.hstack([xl, 0 * xl]), np.hstack([xh, 0 * xh]), bk_cls, (2 * n, n, n)
+    )
+    wt = np.r_[np.full(n, 1.0 / 3.0), np.full(n, 0.5)][None, :, None, None]
+    return [meet(_averaged(h0, T, lo, hi, wt), v) for h0, T, v in zip(_hess0_cols(pr), Ts, nat)]
+
+
+def center_hull(pr, E, idx, bk_cls):
+    """Meet the near test's blocks on the hull (``E["HS_ee"]``, ``E["HS_pe"]``, the same of ``Sd``, and the kept
+    ``raw_HS``, ``raw_HSd`` row 3) with `centered_hull` for the near boxes among ``idx`` (in place; `center`
+    calls it once per box, with `center_pp`)."""
+    n = pr.n
+    idx = np.asarray(idx)
+    need = idx[E["near"][idx] & ~E["bad_hull"][idx] & ~E["drop"][idx] & ~E["bad"][idx]]
+    if not len(need):
+        return
+    nat = [
+        tuple(np.concatenate([E[f + "_ee"][b][need], E[f + "_pe"][b][need]], axis=1) for b in range(2))
+        for f in ("HS", "HSd")
+    ]
+    cs = centered_hull(pr, E["lo"][need], E["hi"][need], nat, bk_cls)
+    keep = issubclass(bk_cls, SoundIntervalBackend)
+    for f, c in zip(("HS", "HSd"), cs):
+        for b in range(2):
+            E[f + "_ee"][b][need], E[f + "_pe"][b][need] = c[b][:, :n], c[b][:, n:]
+            if "raw_" + f in E and keep:  # row 3 (the hull), its e columns
+                E["raw_" + f][b][need, 3, :, :n] = c[b]
