@@ -16,6 +16,7 @@ import numpy as np
 from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate, make_closed_jaxpr
 from ._split_forms import centered_pp, meet, mv_pgrad, mv_value, outward_radius
+from ._subprogram import shared_program, sub_program
 
 __all__ = ["center_hull", "center_pp", "centered_hessians", "centered_hull", "program", "shift_forms", "third_p_bounds"]
 
@@ -75,15 +76,16 @@ FOURTH_MAX_N = 2
 
 
 def program(base, kind: str, n: int):
-    """The jaxpr of a higher derivative of ``base.Sd`` (traced once, cached on ``base``; seconds in ``trace_s``).
+    """The jaxpr of a higher derivative of ``S`` or ``Sd`` (traced once, cached on ``base``; seconds in
+    ``base.trace_s``).
 
     ``"third"``: ``(z, theta) -> d/dp_l Hess_pp Sd`` (n, n, n), ``p = z[n:]``, the last axis ``l``;
-    ``"fourth"``: its derivative in ``e = z[:n]`` (n, n, n, n), the last axis ``e``'s; ``"third_e"``:
-    ``d/de_k`` of the Hessians' ``e`` columns, ``d^3 S / dz_i de_j de_k`` and the same of ``Sd`` (two outputs,
-    (2n, n, n) each, the last axis ``k``), forward mode through the flat Hessian program ``base.J2``: 0.94 s to
-    trace for the Pelican against 1.62 s for ``Sd``'s alone through the model. Forward over forward over
-    reverse: 1.0 s to trace the third's for the Pelican against 1.35 s for ``jacfwd(hessian)``, a third less to
-    evaluate. Traced when a box first needs them: 1-4 s (`pbctune._certify._proof` counts them as setup).
+    ``"fourth"``: its derivative in ``e = z[:n]`` (n, n, n, n), the last axis ``e``'s; ``"third_e"``: ``d/de_k``
+    of the Hessians' ``e`` columns, ``d^3 S / dz_i de_j de_k`` and the same of ``Sd`` (two outputs, (2n, n, n)
+    each, the last axis ``k``). All by forward mode through the flat programs with each common subexpression once
+    (`shared_program`: the Hessians' ``base.J2``, the third's): the ball and beam's third in 1.3 s against 2.4 s
+    through the model, its fourth in 3.0 s against 3.9 s, with the same enclosures. Traced when a box first
+    needs them (`pbctune._certify._proof` counts them as setup).
     """
     key = (kind, n)
     if key not in base.higher:
@@ -91,15 +93,17 @@ def program(base, kind: str, n: int):
         import jax.numpy as jnp
         from jax.extend.core import jaxpr_as_fun
 
-        Sd = base.Sd
-
-        if kind == "third":
+        t = time.perf_counter()
+        if kind == "third":  # through the flat Hessian program (Sd's part), each common subexpression once
+            hess_sd = jaxpr_as_fun(shared_program(sub_program(base.J2, [1])))
 
             def fn(z, th):
-                return jax.jacfwd(jax.jacfwd(jax.grad(lambda p: Sd(jnp.concatenate([z[:n], p]), th))))(z[n:])
+                return jax.jacfwd(lambda p: hess_sd(jnp.concatenate([z[:n], p]), th)[0][n:, n:])(z[n:])
 
         elif kind == "third_e":
-            hess = jaxpr_as_fun(base.J2)
+            if "shared J2" not in base.higher:
+                base.higher["shared J2"] = shared_program(base.J2)
+            hess = jaxpr_as_fun(base.higher["shared J2"])
 
             def fn(z, th):
                 def cols(e):  # the e columns (2n, n) of both Hessians
@@ -107,13 +111,16 @@ def program(base, kind: str, n: int):
 
                 return jax.jacfwd(cols)(z[:n])
 
-        else:  # through the third's flat program: 2.3 s to trace for the ball and beam, 3.9 s through the model
-            third = jaxpr_as_fun(program(base, "third", n))
+        else:  # through the third's flat program, shared the same way
+            third = program(base, "third", n)
+            t = time.perf_counter()  # (the third's own tracing is counted once)
+            if "shared third" not in base.higher:
+                base.higher["shared third"] = shared_program(third)
+            third_fn = jaxpr_as_fun(base.higher["shared third"])
 
             def fn(z, th):
-                return jax.jacfwd(lambda e: third(jnp.concatenate([e, z[n:]]), th)[0])(z[:n])
+                return jax.jacfwd(lambda e: third_fn(jnp.concatenate([e, z[n:]]), th)[0])(z[:n])
 
-        t = time.perf_counter()  # (the third's own tracing, above, is counted once)
         base.higher[key] = make_closed_jaxpr(fn, jnp.zeros(base.d), jnp.asarray(base.theta))
         base.trace_s += time.perf_counter() - t
     return base.higher[key]

@@ -122,3 +122,15 @@ def _live(jaxpr, wanted):
     plan = _plan_uncached(jaxpr, wanted)
     _LIVE[key] = (jaxpr, plan, list(wanted))  # the references keep the ids valid
     return plan
+
+
+def shared_program(closed_jaxpr):
+    """``closed_jaxpr`` with each common subexpression once and dead equations dropped (`_live`'s plan as a
+    program): the base to trace higher derivatives through, a third faster than through the model's own code
+    (ball and beam: the third p-derivatives 1.3 s against 2.4 s; their enclosures are the same)."""
+    from jax.extend.core import ClosedJaxpr
+
+    jx = closed_jaxpr.jaxpr
+    steps, outs = _plan_uncached(jx, jx.outvars)
+    eqns = [e.replace(invars=list(iv)) for e, iv in steps]
+    return ClosedJaxpr(jx.replace(eqns=eqns, outvars=list(outs)), closed_jaxpr.consts)
