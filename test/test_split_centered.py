@@ -216,7 +216,8 @@ def test_averaged_hull_blocks_enclose_the_near_tests_integrals_and_are_narrower(
     assert ok.sum() >= 12
     keys = ("HS_ee", "HS_pe", "HSd_ee", "HSd_pe")
     natural = {key: tuple(a.copy() for a in E[key]) for key in keys}
-    pr.center(E, np.arange(len(lo)))
+    pr.center(E, np.arange(len(lo)), hull=True)
+    assert np.array_equal(E["hull_done"], ok)
     fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
     fS, fSd = _model_functions(c["closed_loop"], fam, c["region"].coordinates)
     hess = [jax.jit(jax.vmap(jax.hessian(f), in_axes=(0, None))) for f in (fS, fSd)]

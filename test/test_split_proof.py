@@ -392,7 +392,7 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
             assert np.array_equal(F[key][b][:, 2], tree.E[raw][b][:, 2], equal_nan=True)
     # (where the screen met them with their averaged form, `center_hull`, the e columns hold the averages the near
     # test needs, not every Hessian on the segment: `test_split_centered.py` checks those)
-    for k in np.nonzero(near & ~tree.E["c_done"])[0][:8]:
+    for k in np.nonzero(near & ~tree.E["hull_done"])[0][:8]:
         t = rng.uniform(0, 1, (50, 1))
         e = t * rng.uniform(tree.lo[k], tree.hi[k], (50, n))  # points of the segment from 0 into the box
         Z = np.hstack([e, np.zeros((50, n))])

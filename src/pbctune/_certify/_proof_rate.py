@@ -90,7 +90,8 @@ def prove_rate(
     (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
     Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
     from ``0.9 hi``; each step's screen gets at most 30 % of the budget left (a step that runs out
-    counts as failed), and a rate the screen passes is re-proven in arb at once, so the best rate
+    counts as failed; one whose time went to tracing programs on first use is tried once more, with half of
+    what is left), and a rate the screen passes is re-proven in arb at once, so the best rate
     proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
     to its own ``-Sdot/(2S)``. The budget is a hard deadline: the re-proof in arb stops at it
     (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
@@ -151,7 +152,8 @@ def prove_rate(
     a = 0.9 * hi
     while time.perf_counter() < deadline and hi > 0 and a > 0:
         remaining = deadline - time.perf_counter()
-        step_end = min(time.perf_counter() + max(0.3 * remaining, 1.0), deadline)
+        share = 0.5 if a in retried else 0.3  # a retried step (its first try lost to tracing) gets half of what is left
+        step_end = min(time.perf_counter() + max(share * remaining, 1.0), deadline)
         traced = sess.trace_s()
         st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
         if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:

@@ -305,6 +305,7 @@ class SplitProver:
         E.update({key: (np.full((K, n), np.nan), np.full((K, n), np.nan)) for key in ("bSh", "bSdh")})
         E["h_done"] = np.zeros(K, bool)
         E["c_done"] = np.zeros(K, bool)  # Sd's p-Hessians met with their centered form (`center`)
+        E["hull_done"] = np.zeros(K, bool)  # the near test's e blocks with their averaged form (`center_hull`)
         E["H0pp"] = sl(HSd, box, slice(n, 2 * n), slice(n, 2 * n))  # ... around B x {0}: its base
         return E
 
@@ -312,40 +313,54 @@ class SplitProver:
         """The far test's forms around ``p0`` for the boxes ``idx`` (in place, once each): `shift_forms`."""
         shift_forms(self, E, idx, bk_cls or SCREEN_BACKEND)
 
-    def center(self, E, idx, bk_cls=None, deadline=np.inf):
+    def center(self, E, idx, bk_cls=None, deadline=np.inf, hull=False):
         """Sd's p-Hessians on ``B x [-P, P]`` met with their centered form for the boxes ``idx`` (once each), in
-        chunks of 512 until ``deadline``: `center_pp`; for near boxes also its blocks on the hull with 0
-        (`center_hull`)."""
+        chunks of 512 until ``deadline``: `center_pp`; with ``hull``, the near test's blocks on the hull with 0
+        by their averaged form instead (`center_hull`)."""
         idx = np.asarray(idx)
         for s in range(0, len(idx), 512):
             if time.perf_counter() > deadline:
                 return
-            chunk = idx[s : s + 512]
-            center_hull(self, E, chunk[~E["c_done"][chunk]], bk_cls or SCREEN_BACKEND)
-            center_pp(self, E, chunk, bk_cls or SCREEN_BACKEND)
+            (center_hull if hull else center_pp)(self, E, idx[s : s + 512], bk_cls or SCREEN_BACKEND)
 
     # ------------------------------------------------------------ tests (float screen of the enclosures)
     def screen(self, E: dict, alpha: float, k1_floor: float, faces: bool = False, bk_cls=None, deadline=np.inf) -> dict:
         """Which boxes each test settles; ``kinds`` per box in {"drop", "near", "far", ""} (the last: failed).
 
         Boxes that fail get second chances, enclosed here with ``bk_cls`` (most boxes never need them): the
-        far test's forms around ``p0`` (`shift`), then Sd's p-Hessians met with their centered form
-        (`center`), after which both tests run again on those boxes; those not reached by ``deadline`` fail.
+        far test's forms around ``p0`` (`shift`), Sd's p-Hessians met with their centered form (`center`), and
+        for near boxes the averaged form of the near test's blocks (`center_hull`); then both tests run again
+        on those boxes; those not reached by ``deadline`` fail.
         """
         drop = E["drop"]
         if faces:
             return {"ok": drop, "kinds": np.where(drop, "drop", "")}
         valid = ~E["bad"] & ~drop
         near_ok, far_ok = self._tests(E, alpha, k1_floor, valid, bk_cls)
-        again = valid & ~near_ok & ~far_ok & ~E["c_done"]
+        failed = valid & ~near_ok & ~far_ok
+        again = failed & ~E["c_done"]
         if again.any():
             self.center(E, np.nonzero(again)[0], bk_cls, deadline)
+        hull = np.nonzero(failed & E["near"] & ~E["bad_hull"] & ~E["hull_done"])[0]
+        if len(hull):
+            self.center(E, hull, bk_cls, deadline, hull=True)
+            again[hull] = True
+        if again.any():
             n2, f2 = self._tests(E, alpha, k1_floor, again, bk_cls)
             near_ok, far_ok = near_ok | n2, far_ok | f2
         ok = drop | near_ok | far_ok
         far_ok &= ~near_ok
         kinds = np.where(drop, "drop", np.where(near_ok, "near", np.where(far_ok, "far", "")))
         return {"ok": ok, "kinds": kinds}
+
+    def _near(self, E, alpha, k1_floor, ni):
+        """The near test (with the envelope) on the boxes ``ni`` (indices): a mask over ``ni``."""
+        a2 = 2.0 * alpha
+        CV = _comb(E["CSd"], E["CS"], a2)
+        Vee, Vpe = _comb(E["HSd_ee"], E["HS_ee"], a2), _comb(E["HSd_pe"], E["HS_pe"], a2)
+        ok_v = psd_scaled(*_neg(*block_form(Vee, Vpe, CV, ni)))
+        ok_s = psd_scaled(*block_form(E["HS_ee"], E["HS_pe"], E["CS"], ni), shift=k1_floor)
+        return ok_v & ok_s
 
     def _tests(self, E: dict, alpha: float, k1_floor: float, sel, bk_cls) -> tuple:
         """The near and far tests (with the envelope) on the boxes ``sel`` (a mask): ``(near_ok, far_ok)``."""
@@ -357,12 +372,7 @@ class SplitProver:
         near, idx = E["near"] & ~E["bad_hull"], np.nonzero(sel)[0]
         ni, fi = idx[near[idx]], idx  # the far test on every box: it settles the near ones the hull test cannot
         if len(ni):
-            Vee, Vpe = _comb(E["HSd_ee"], E["HS_ee"], a2), _comb(E["HSd_pe"], E["HS_pe"], a2)
-            F = block_form(Vee, Vpe, CV, ni)
-            ok_v = psd_scaled(*_neg(*F))
-            FS = block_form(E["HS_ee"], E["HS_pe"], E["CS"], ni)
-            ok_s = psd_scaled(*FS, shift=k1_floor)
-            near_ok[ni] = ok_v & ok_s
+            near_ok[ni] = self._near(E, alpha, k1_floor, ni)
         if len(fi):
             a = _comb(E["sd0"], E["s0"], a2)
             b = _comb(E["bSd"], E["bS"], a2)

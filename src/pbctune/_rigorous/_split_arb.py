@@ -152,7 +152,8 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
         F = screen_enclosures(tree.E, idx, near, s_only)
     else:
         centered = tree.E["c_done"][idx] if "c_done" in tree.E and not s_only else None
-        F = _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered)
+        hulled = tree.E["hull_done"][idx] if "hull_done" in tree.E and not s_only else None
+        F = _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered, hulled)
     S, gS = (to_arb(*_rows(F["S"])), to_arb(*_rows(F["gS"])))
     Sd, gSd = (None, None) if s_only else (to_arb(*_rows(F["Sd"])), to_arb(*_rows(F["gSd"])))
     HS = to_arb(*_rows(F["HS"], 2 if s_only else 4))
@@ -220,13 +221,13 @@ def _ev_float(pr, J, L, H, s_alone):
     return (res + [None]) if s_alone else res, np.asarray(bk.invalid)
 
 
-def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=None):
+def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=None, hulled=None):
     """Per-leaf float bounds (leading axis: the leaf) of what `_leaf` reads: ``S``, ``Sd`` at the box and the
     midpoint (K, 2); their gradients (K, 2, 2n); ``HS`` on the box (near 0: the hull with 0) at ``p_hat``, on
     B x P0, on B x [-P, P], and for the mean-value forms of the p-gradients on the box at ``p_hat`` (K, 4, 2n, 2n;
     faces and drops: B x P0 for the first two, and no others); ``HSd`` on the first, third and fourth (the second
     repeats the first: not read), on the third met with its centered form (`center_pp`) where ``centered``, and
-    for near leaves there the first's ``e`` columns with their averaged form (`center_hull`);
+    for near leaves the first's ``e`` columns with their averaged form (`center_hull`) where ``hulled``;
     ``bad`` (K,)."""
     K = len(lo)
     elo = np.where(near[:, None], np.minimum(lo, 0.0), lo)
@@ -254,14 +255,14 @@ def _leaf_enclosures(pr, lo, hi, m, near, p_hat, Ulo, Uhi, P, s_only, centered=N
             out[ni] = b[2 * K :]
             return out
 
+        HSb, HSdb = tuple(np.array(a) for a in HSb), tuple(np.array(a) for a in HSdb)
+        h = np.nonzero(hulled & near & ~b2b[:K])[0] if hulled is not None else np.zeros(0, int)
+        if len(h):  # the near blocks on the hull as the screen took them (`center_hull`)
+            nat = [tuple(a[h][:, :, : pr.n] for a in v) for v in (HSb, HSdb)]
+            for v, c in zip((HSb, HSdb), centered_hull(pr, lo[h], hi[h], nat, SoundIntervalBackend)):
+                for a, x in zip(v, c):
+                    a[h, :, : pr.n] = x
         if centered is not None and np.any(centered):  # as the screen took it (`center_pp`), from the same rows
-            HSb, HSdb = tuple(np.array(a) for a in HSb), tuple(np.array(a) for a in HSdb)
-            h = np.nonzero(centered & near & ~b2b[:K])[0]  # and the near blocks on the hull (`center_hull`)
-            if len(h):
-                nat = [tuple(a[h][:, :, : pr.n] for a in v) for v in (HSb, HSdb)]
-                for v, c in zip((HSb, HSdb), centered_hull(pr, lo[h], hi[h], nat, SoundIntervalBackend)):
-                    for a, x in zip(v, c):
-                        a[h, :, : pr.n] = x
             k, pp = np.nonzero(centered)[0], (slice(pr.n, None), slice(pr.n, None))
             H0 = tuple(box_rows(a)[k][(slice(None),) + pp] for a in HSdb)
             nat = tuple(a[K + k][(slice(None),) + pp] for a in HSdb)

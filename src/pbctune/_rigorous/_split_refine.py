@@ -82,12 +82,19 @@ def program(base, kind: str, n: int):
     ``"third"``: ``(z, theta) -> d/dp_l Hess_pp Sd`` (n, n, n), ``p = z[n:]``, the last axis ``l``;
     ``"fourth"``: its derivative in ``e = z[:n]`` (n, n, n, n), the last axis ``e``'s; ``"third_e"``: ``d/de_k``
     of the Hessians' ``e`` columns, ``d^3 S / dz_i de_j de_k`` and the same of ``Sd`` (two outputs, (2n, n, n)
-    each, the last axis ``k``). All by forward mode through the flat programs with each common subexpression once
-    (`shared_program`: the Hessians' ``base.J2``, the third's): the ball and beam's third in 1.3 s against 2.4 s
-    through the model, its fourth in 3.0 s against 3.9 s, with the same enclosures. Traced when a box first
+    each, the last axis ``k``).
+
+    The third derivatives are traced by forward mode through the flat Hessian program with each common
+    subexpression once (`shared_program`), which traces fastest (the ball and beam's third: 1.1 s against 2.2 s
+    through the model's code) but runs slowest (0.51 s against 0.34 s on 256 boxes; the same enclosures). Where
+    the fourth is needed (many boxes centered), the third is traced again through the model (it then replaces
+    the flat one) and the fourth through its shared program: 2.2 s to trace, 1.35 s on 256 boxes, against 2.4 s
+    and 2.65 s through the flat third. Traced when a box first
     needs them (`pbctune._certify._proof` counts them as setup).
     """
     key = (kind, n)
+    if kind == "third" and ("third via the model", n) in base.higher:  # traced for the fourth: faster to run
+        return base.higher[("third via the model", n)]
     if key not in base.higher:
         import jax
         import jax.numpy as jnp
@@ -111,12 +118,16 @@ def program(base, kind: str, n: int):
 
                 return jax.jacfwd(cols)(z[:n])
 
-        else:  # through the third's flat program, shared the same way
-            third = program(base, "third", n)
+        elif kind == "third via the model":
+            Sd = base.Sd
+
+            def fn(z, th):
+                return jax.jacfwd(jax.jacfwd(jax.grad(lambda p: Sd(jnp.concatenate([z[:n], p]), th))))(z[n:])
+
+        else:  # the fourth, through the flat program of the third via the model, shared
+            third = program(base, "third via the model", n)
             t = time.perf_counter()  # (the third's own tracing is counted once)
-            if "shared third" not in base.higher:
-                base.higher["shared third"] = shared_program(third)
-            third_fn = jaxpr_as_fun(base.higher["shared third"])
+            third_fn = jaxpr_as_fun(shared_program(third))
 
             def fn(z, th):
                 return jax.jacfwd(lambda e: third_fn(jnp.concatenate([e, z[n:]]), th)[0])(z[:n])
@@ -279,11 +290,12 @@ def centered_hull(pr, lo, hi, nat, bk_cls):
 
 def center_hull(pr, E, idx, bk_cls):
     """Meet the near test's blocks on the hull (``E["HS_ee"]``, ``E["HS_pe"]``, the same of ``Sd``, and the kept
-    ``raw_HS``, ``raw_HSd`` row 3) with `centered_hull` for the near boxes among ``idx`` (in place; `center`
-    calls it once per box, with `center_pp`)."""
+    ``raw_HS``, ``raw_HSd`` row 3) with `centered_hull` for the near boxes among ``idx`` (in place, once each:
+    ``E["hull_done"]``)."""
     n = pr.n
     idx = np.asarray(idx)
-    need = idx[E["near"][idx] & ~E["bad_hull"][idx] & ~E["drop"][idx] & ~E["bad"][idx]]
+    need = idx[E["near"][idx] & ~E["bad_hull"][idx] & ~E["drop"][idx] & ~E["bad"][idx] & ~E["hull_done"][idx]]
+    E["hull_done"][need] = True
     if not len(need):
         return
     nat = [
