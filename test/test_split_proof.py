@@ -218,9 +218,10 @@ def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_canno
     assert not np.any(res0["ok"])
 
 
-def test_enclose_takes_the_p_bounds_hessian_from_S_alone(pend):
-    """`SplitProver._hessians`: S's Hessians on every row and Sd's on the box and hull rows are those of the whole
-    program, bit for bit; on B x P0 (rows K..2K, read only by the p bounds' A) Sd's are not enclosed (NaN)."""
+def test_one_pass_of_the_whole_program_equals_its_parts(pend):
+    """`SplitProver._eval_all`: one pass of the whole program (values, gradients, Hessians of S and Sd) gives, bit
+    for bit, what its parts J0, J1, J2 give on the same boxes; with ``s_only`` S's outputs are the same and Sd's are
+    not evaluated."""
     from pbctune._rigorous import IntervalBackend
 
     cl, fam, region = pend
@@ -232,16 +233,23 @@ def test_enclose_takes_the_p_bounds_hessian_from_S_alone(pend):
     c = rng.uniform(-0.8, 0.8, size=(K, 1)) * hq
     lo, hi = c - 0.05 * hq, c + 0.05 * hq
     z = np.zeros((K, 1))
-    L = np.vstack([np.hstack([lo, z]), np.hstack([lo, -hp + z]), np.hstack([np.minimum(lo[:3], 0), z[:3]])])
-    H = np.vstack([np.hstack([hi, z]), np.hstack([hi, hp + z]), np.hstack([np.maximum(hi[:3], 0), z[:3]])])
-    (HS_all, HSd_all), bad_all = pr._eval(pr.base.J2, L, H, IntervalBackend)
-    (HS, HSd), bad = pr._hessians(L, H, K, IntervalBackend)
-    both = np.r_[0:K, 2 * K : len(L)]
-    for k in (0, 1):
-        assert np.array_equal(HS[k], HS_all[k])
-        assert np.array_equal(HSd[k][both], HSd_all[k][both])
-        assert np.all(np.isnan(HSd[k][K : 2 * K]))
-    assert not bad.any() and not bad_all.any()
+    L = np.vstack([np.hstack([lo, z]), np.hstack([lo, -hp + z])])
+    H = np.vstack([np.hstack([hi, z]), np.hstack([hi, hp + z])])
+    parts = []
+    for J in (pr.base.J0, pr.base.J1, pr.base.J2):
+        outs, bad_p = pr._eval(J, L, H, IntervalBackend)
+        parts += outs
+        assert not bad_p.any()
+    whole, bad = pr._eval_all(L, H, IntervalBackend)
+    alone, _ = pr._eval_all(L, H, IntervalBackend, s_only=True)
+    assert not bad.any()
+    for i, (a, b) in enumerate(zip(parts, whole)):
+        for k in (0, 1):
+            assert np.array_equal(np.broadcast_to(a[k], b[k].shape), b[k]), i
+            if i % 2 == 0:  # S's outputs
+                assert np.array_equal(alone[i][k], b[k]), i
+            else:
+                assert alone[i] is None
 
 
 def _face_minimum(pr):

@@ -90,8 +90,8 @@ def prove_rate(
     (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
     Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
     from ``0.9 hi``; each step's screen gets at most 30 % of the budget left (a step that runs out
-    counts as failed; one whose time went to tracing programs on first use is tried once more, with half of
-    what is left), and a rate the screen passes is re-proven in arb at once, so the best rate
+    counts as failed; one that traced programs on first use is tried again, up to three times while it
+    traces, with half of what is left), and a rate the screen passes is re-proven in arb at once, so the best rate
     proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
     to its own ``-Sdot/(2S)``. The budget is a hard deadline: the re-proof in arb stops at it
     (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
@@ -148,7 +148,7 @@ def prove_rate(
             claim_status = "refuted"
     hi = min(hi, alpha_max) if alpha_max is not None else hi
     tried, lo, proof = [], 0.0, None
-    retried: set = set()
+    retried: dict = {}  # rates tried again after steps that traced programs (each program is traced once)
     a = 0.9 * hi
     while time.perf_counter() < deadline and hi > 0 and a > 0:
         remaining = deadline - time.perf_counter()
@@ -156,8 +156,8 @@ def prove_rate(
         step_end = min(time.perf_counter() + max(share * remaining, 1.0), deadline)
         traced = sess.trace_s()
         st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
-        if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:
-            retried.add(a)  # its time went to tracing programs on first use (1-4 s): the same rate again
+        if st == "inconclusive" and w is None and sess.trace_s() > traced and retried.get(a, 0) < 3:
+            retried[a] = retried.get(a, 0) + 1  # its time went to tracing programs on first use: the rate again
             continue
         if st == "proven":
             # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best

@@ -106,6 +106,7 @@ class BoxProver:
         # on PERA S1, 2.6 s against 4.0 s for three traces, and programs a fifth smaller (Hessians 3,032 against
         # 3,739 equations)
         J = make_closed_jaxpr(derivatives, z0, th0)
+        self.J = J  # all six outputs: the split prover's one pass per set of boxes (`SplitProver._eval_all`)
         self.J0, self.J1, self.J2 = (sub_program(J, outs) for outs in ((0, 1), (2, 3), (4, 5)))
         self.Sd = Sd  # and the programs of its higher derivatives, traced on first use (`_split_refine.program`)
         self.higher: dict = {}

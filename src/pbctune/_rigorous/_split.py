@@ -148,27 +148,25 @@ class SplitProver:
         res = [_bounds(bk, v) for v in outs]
         return (res + [None]) if s_only else res, np.asarray(bk.invalid)
 
-    def _hessians(self, L, H, K, bk_cls):
-        """``J2`` on `enclose`'s rows: S's and Sd's Hessians on the box rows (``0..K``) and the hull rows
-        (``2K..``), S's alone on ``B x P0`` (``K..2K``: only the p bounds' ``A`` reads them; Sd's are NaN there).
+    def _eval_all(self, L, H, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:
+        """Float bounds of ``S``, ``Sd``, their gradients and Hessians (Sd's None with ``s_only``) on every row of
+        ``[L, H]``, by one pass of the whole program ``base.J``, and the flags.
 
-        S's Hessian alone costs about an eighth of both: on PERA S1's decrease boxes `enclose` is 1.12-1.16x faster.
+        One pass instead of one per part: the interpreter's cost per pass is mostly per equation whatever the
+        batch (the Pelican's value program: 24 ms for 16 boxes, 38 ms for 128), and the value and gradient
+        programs repeat the Hessians' primal work; the screen's first enclosure takes one pass instead of four.
         """
-        both = np.r_[0:K, 2 * K : len(L)]
-        (HSa, HSda), bad_a = self._eval(self.base.J2, L[both], H[both], bk_cls)
-        (HSb, _), bad_b = self._eval(self.base.J2, L[K : 2 * K], H[K : 2 * K], bk_cls, True)
-        bad = np.zeros(len(L), bool)
-        bad[both], bad[K : 2 * K] = bad_a, bad_b
-
-        def rows(on_both, on_reg):  # bounds on every row of L (NaN where not enclosed)
-            lo = np.full((len(L),) + on_both[0].shape[1:], np.nan)
-            hi = lo.copy()
-            lo[both], hi[both] = on_both
-            if on_reg is not None:
-                lo[K : 2 * K], hi[K : 2 * K] = on_reg
-            return lo, hi
-
-        return [rows(HSa, HSb), rows(HSda, None)], bad
+        bk = bk_cls(len(L))
+        want = [0, 2, 4] if s_only else None
+        outs = evaluate(self.base.J, bk, [bk.from_bounds(L, H), bk.exact(self.theta)], outputs=want)
+        res: list[Any] = []
+        for o in outs:
+            lo, hi = _bounds(bk, o)
+            sh = (len(L),) + lo.shape[1:]  # an output constant on the boxes has a batch of 1
+            res.append((np.broadcast_to(lo, sh).copy(), np.broadcast_to(hi, sh).copy()))
+        if s_only:
+            res = [res[0], None, res[1], None, res[2], None]
+        return res, np.asarray(bk.invalid)
 
     def is_near(self, lo, hi):
         w = np.max((hi - lo) / self.hq, axis=1)
@@ -208,24 +206,27 @@ class SplitProver:
         hp = np.broadcast_to(self.hp, (K, n))
         p_hat, free = self._faces_setup(K, fj, fs, p_start if faces else None)
         Ulo, Uhi = np.where(free, -hp, p_hat), np.where(free, hp, p_hat)
-        P2 = np.vstack([p_hat, p_hat])
-        # the faces' test (drop) needs S alone: Sd, the costlier half of every program, is not evaluated there
-        (S, Sd), bad0 = self._eval(
-            self.base.J0, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls, faces
-        )
-        (gS, gSd), bad1 = self._eval(
-            self.base.J1, *self._full(np.vstack([lo, m]), np.vstack([hi, m]), P2, P2), bk_cls, faces
-        )
-        # Hessians on: the box (p = p_hat), the box x P0 (or the face's p), and, for boxes near 0, the hull with 0
+        # one pass on: the box (p = p_hat), its midpoint, the box x P0 (or the face's p) and, for boxes near 0, the
+        # hull with 0; the faces' test (drop) needs S alone: Sd, the costlier half of every program, is not evaluated
         ni = np.nonzero(near)[0]
-        L2, H2 = self._full(
-            np.vstack([lo, lo, np.minimum(lo[ni], 0.0)]),
-            np.vstack([hi, hi, np.maximum(hi[ni], 0.0)]),
-            np.vstack([p_hat, Ulo, p_hat[ni]]),
-            np.vstack([p_hat, Uhi, p_hat[ni]]),
+        L, H = self._full(
+            np.vstack([lo, m, lo, np.minimum(lo[ni], 0.0)]),
+            np.vstack([hi, m, hi, np.maximum(hi[ni], 0.0)]),
+            np.vstack([p_hat, p_hat, Ulo, p_hat[ni]]),
+            np.vstack([p_hat, p_hat, Uhi, p_hat[ni]]),
         )
-        (HS, HSd), bad2 = self._eval(self.base.J2, L2, H2, bk_cls, True) if faces else self._hessians(L2, H2, K, bk_cls)
-        bad = bad0[:K] | bad0[K:] | bad1[:K] | bad1[K:] | bad2[:K] | bad2[K : 2 * K]
+        outs, flags = self._eval_all(L, H, bk_cls, faces)
+        vrows, hrows = np.r_[0 : 2 * K], np.r_[0:K, 2 * K : len(L)]
+
+        def take(v, rows):
+            return v[0][rows], v[1][rows]
+
+        S, gS, HS = take(outs[0], vrows), take(outs[2], vrows), take(outs[4], hrows)
+        Sd, gSd, HSd = (
+            (None, None, None) if faces else (take(outs[1], vrows), take(outs[3], vrows), take(outs[5], hrows))
+        )
+        bad0, bad2 = flags[vrows], flags[hrows]
+        bad = bad0[:K] | bad0[K:] | bad2[:K] | bad2[K : 2 * K]
         bad_hull = np.zeros(K, bool)
         bad_hull[ni] = bad2[2 * K :]
         keep = issubclass(bk_cls, SoundIntervalBackend)
@@ -253,7 +254,7 @@ class SplitProver:
             E["sd0"], E["bSd"] = value(Sd, gSd, HSd), pgrad(gSd, HSd)
             E["smear"] = E["smear"] + _row_scaled(_absmax(*sl(gSd, box, slice(0, n))) * r)
         # the near test's blocks, on the hull (NaN where not near; none on faces)
-        for key, Hm in () if faces else (("HS", HS), ("HSd", HSd)):
+        for key, Hm in () if HSd is None else (("HS", HS), ("HSd", HSd)):
             for part, ix in (("_ee", (slice(0, n), slice(0, n))), ("_pe", (slice(n, 2 * n), slice(0, n)))):
                 lo_, hi_ = np.full((K, n, n), np.nan), np.full((K, n, n), np.nan)
                 lo_[ni], hi_[ni] = Hm[0][(slice(2 * K, None),) + ix], Hm[1][(slice(2 * K, None),) + ix]
