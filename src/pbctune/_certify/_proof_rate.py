@@ -90,8 +90,8 @@ def prove_rate(
     (``closed_loop``, ``lyapunov``, ``region``, ``level``; ``alpha_max`` optional).
     Rates are bisected in ``(0, hi]``, ``hi = min(alpha_max, local rate of S at x*)``,
     from ``0.9 hi``; each step's screen gets at most 30 % of the budget left (a step that runs out
-    counts as failed; one that traced programs on first use is tried again, up to three times while it
-    traces, with half of what is left), and a rate the screen passes is re-proven in arb at once, so the best rate
+    counts as failed; one whose time went to tracing programs on first use is tried once more, with the
+    time it lost), and a rate the screen passes is re-proven in arb at once, so the best rate
     proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
     to its own ``-Sdot/(2S)``. The budget is a hard deadline: the re-proof in arb stops at it
     (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
@@ -148,16 +148,19 @@ def prove_rate(
             claim_status = "refuted"
     hi = min(hi, alpha_max) if alpha_max is not None else hi
     tried, lo, proof = [], 0.0, None
-    retried: dict = {}  # rates tried again after steps that traced programs (each program is traced once)
+    retried: set = set()  # rates tried again after a step that traced programs
+    lost = 0.0
     a = 0.9 * hi
     while time.perf_counter() < deadline and hi > 0 and a > 0:
         remaining = deadline - time.perf_counter()
-        share = 0.5 if a in retried else 0.3  # a retried step (its first try lost to tracing) gets half of what is left
-        step_end = min(time.perf_counter() + max(share * remaining, 1.0), deadline)
+        # a retried step gets back the time its first try lost to tracing (at most half of what is left)
+        step = min(max(lost, 1.0), 0.5 * remaining) if a in retried else max(0.3 * remaining, 1.0)
+        step_end = min(time.perf_counter() + step, deadline)
         traced = sess.trace_s()
         st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
-        if st == "inconclusive" and w is None and sess.trace_s() > traced and retried.get(a, 0) < 3:
-            retried[a] = retried.get(a, 0) + 1  # its time went to tracing programs on first use: the rate again
+        if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:
+            retried.add(a)  # its time went to tracing programs on first use (1-7 s): the same rate again
+            lost = sess.trace_s() - traced
             continue
         if st == "proven":
             # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best

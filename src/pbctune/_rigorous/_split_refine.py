@@ -95,46 +95,57 @@ def program(base, kind: str, n: int):
     key = (kind, n)
     if kind == "third" and ("third via the model", n) in base.higher:  # traced for the fourth: faster to run
         return base.higher[("third via the model", n)]
+    if kind in ("third", "third_e") and key not in base.higher:  # the screen's second chances use both: traced
+        other = "third_e" if kind == "third" else "third"  # together, the bisection's step loses its time once
+        if (other, n) not in base.higher:
+            base.higher[key] = _trace(base, kind, n)
+            program(base, other, n)
     if key not in base.higher:
-        import jax
-        import jax.numpy as jnp
-        from jax.extend.core import jaxpr_as_fun
-
-        t = time.perf_counter()
-        if kind == "third":  # through the flat Hessian program (Sd's part), each common subexpression once
-            hess_sd = jaxpr_as_fun(shared_program(sub_program(base.J2, [1])))
-
-            def fn(z, th):
-                return jax.jacfwd(lambda p: hess_sd(jnp.concatenate([z[:n], p]), th)[0][n:, n:])(z[n:])
-
-        elif kind == "third_e":
-            if "shared J2" not in base.higher:
-                base.higher["shared J2"] = shared_program(base.J2)
-            hess = jaxpr_as_fun(base.higher["shared J2"])
-
-            def fn(z, th):
-                def cols(e):  # the e columns (2n, n) of both Hessians
-                    return tuple(h[:, :n] for h in hess(jnp.concatenate([e, z[n:]]), th))
-
-                return jax.jacfwd(cols)(z[:n])
-
-        elif kind == "third via the model":
-            Sd = base.Sd
-
-            def fn(z, th):
-                return jax.jacfwd(jax.jacfwd(jax.grad(lambda p: Sd(jnp.concatenate([z[:n], p]), th))))(z[n:])
-
-        else:  # the fourth, through the flat program of the third via the model, shared
-            third = program(base, "third via the model", n)
-            t = time.perf_counter()  # (the third's own tracing is counted once)
-            third_fn = jaxpr_as_fun(shared_program(third))
-
-            def fn(z, th):
-                return jax.jacfwd(lambda e: third_fn(jnp.concatenate([e, z[n:]]), th)[0])(z[:n])
-
-        base.higher[key] = make_closed_jaxpr(fn, jnp.zeros(base.d), jnp.asarray(base.theta))
-        base.trace_s += time.perf_counter() - t
+        base.higher[key] = _trace(base, kind, n)
     return base.higher[key]
+
+
+def _trace(base, kind: str, n: int):
+    """`program`'s tracing (seconds added to ``base.trace_s``)."""
+    import jax
+    import jax.numpy as jnp
+    from jax.extend.core import jaxpr_as_fun
+
+    t = time.perf_counter()
+    if kind == "third":  # through the flat Hessian program (Sd's part), each common subexpression once
+        hess_sd = jaxpr_as_fun(shared_program(sub_program(base.J2, [1])))
+
+        def fn(z, th):
+            return jax.jacfwd(lambda p: hess_sd(jnp.concatenate([z[:n], p]), th)[0][n:, n:])(z[n:])
+
+    elif kind == "third_e":
+        if "shared J2" not in base.higher:
+            base.higher["shared J2"] = shared_program(base.J2)
+        hess = jaxpr_as_fun(base.higher["shared J2"])
+
+        def fn(z, th):
+            def cols(e):  # the e columns (2n, n) of both Hessians
+                return tuple(h[:, :n] for h in hess(jnp.concatenate([e, z[n:]]), th))
+
+            return jax.jacfwd(cols)(z[:n])
+
+    elif kind == "third via the model":
+        Sd = base.Sd
+
+        def fn(z, th):
+            return jax.jacfwd(jax.jacfwd(jax.grad(lambda p: Sd(jnp.concatenate([z[:n], p]), th))))(z[n:])
+
+    else:  # the fourth, through the flat program of the third via the model, shared
+        third = program(base, "third via the model", n)
+        t = time.perf_counter()  # (the third's own tracing is counted once)
+        third_fn = jaxpr_as_fun(shared_program(third))
+
+        def fn(z, th):
+            return jax.jacfwd(lambda e: third_fn(jnp.concatenate([e, z[n:]]), th)[0])(z[:n])
+
+    out = make_closed_jaxpr(fn, jnp.zeros(base.d), jnp.asarray(base.theta))
+    base.trace_s += time.perf_counter() - t
+    return out
 
 
 def _program_bounds_all(pr, J, L, H, bk_cls, shape) -> list:
