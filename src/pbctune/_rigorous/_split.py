@@ -138,7 +138,7 @@ class SplitProver:
         self.point = base.point
         self.check_point = base.check_point
         self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
-        self._h0_cols: Optional[tuple] = None  # Sd's Hessian's e columns at 0, enclosed (`center_hull`)
+        self._h0_cols: Optional[list] = None  # S's and Sd's Hessians' e columns at 0, enclosed (`center_hull`)
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
     def _eval(self, J, lo, hi, bk_cls, s_only=False) -> tuple[list[Any], np.ndarray]:

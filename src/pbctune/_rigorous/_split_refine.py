@@ -50,11 +50,10 @@ def shift_forms(pr, E, idx, bk_cls):
     ln, hn = E["lo"][need], E["hi"][need]
     m, r = E["m"][need], E["r"][need]
     L, H = pr._full(np.vstack([ln, m]), np.vstack([hn, m]), np.vstack([p0, p0]), np.vstack([p0, p0]))
-    (S, Sd), b0 = pr._eval(pr.base.J0, L, H, bk_cls)
-    (gS, gSd), b1 = pr._eval(pr.base.J1, L, H, bk_cls)
-    (HS, HSd), b2 = pr._eval(pr.base.J2, *pr._full(ln, hn, p0, p0), bk_cls)
+    (S, Sd, gS, gSd, HS, HSd), bad = pr._eval_all(L, H, bk_cls)  # one pass; the Hessians of the box rows
     k = len(need)
-    E["bad_h"][need] = b0[:k] | b0[k:] | b1[:k] | b1[k:] | b2 | ~fin
+    HS, HSd = (HS[0][:k], HS[1][:k]), (HSd[0][:k], HSd[1][:k])
+    E["bad_h"][need] = bad[:k] | bad[k:] | ~fin
     for key, v in (("s0h", mv_value(S, gS, r, n, HS)), ("sd0h", mv_value(Sd, gSd, r, n, HSd))):
         E[key][0][need], E[key][1][need] = v
     for key, v in (("bSh", mv_pgrad(gS, HS, r, n)), ("bSdh", mv_pgrad(gSd, HSd, r, n))):
@@ -95,14 +94,14 @@ def program(base, kind: str, n: int):
     key = (kind, n)
     if kind == "third" and ("third via the model", n) in base.higher:  # traced for the fourth: faster to run
         return base.higher[("third via the model", n)]
-    if kind in ("third", "third_e") and key not in base.higher:  # the screen's second chances use both: traced
-        other = "third_e" if kind == "third" else "third"  # together, the bisection's step loses its time once
-        if (other, n) not in base.higher:
-            base.higher[key] = _trace(base, kind, n)
-            program(base, other, n)
     if key not in base.higher:
         base.higher[key] = _trace(base, kind, n)
+        if kind in _PAIRED:  # the screen's second chances use both: traced together, a bisection step loses its
+            program(base, _PAIRED[kind], n)  # time to tracing once
     return base.higher[key]
+
+
+_PAIRED = {"third": "third_e", "third_e": "third"}
 
 
 def _trace(base, kind: str, n: int):
