@@ -100,3 +100,60 @@ def test_an_arb_stage_cut_off_at_once_records_nothing_settled():
     assert _confirm(sess.pr, sess.tree, kinds, 1.0, sess.level, sess.k1_floor, -np.inf, sess) is None
     last = sess.progress[-1]
     assert last["stage"] == "(c) decrease: arb" and last["settled"] == 0.0 and last["boxes"] == len(kinds)
+
+
+class _ScriptedSession:
+    """A session whose screen settles every rate up to ``provable`` at once and runs out of time above it, or
+    at ``once`` on its first try (the first step of a proof whose time went to the screen's first rounds);
+    above ``refuted_above`` it returns a witness whose own rate is that bound."""
+
+    def __init__(self, provable, once=None, refuted_above=np.inf):
+        self.provable, self.once, self.refuted_above, self.calls = provable, once, refuted_above, []
+
+    def trace_s(self):
+        return 0.0
+
+    def screen(self, a, end):
+        self.calls.append(a)
+        if a > self.refuted_above:
+            return "refuted", None, {"rate_at_witness": self.refuted_above, "z": np.zeros(2)}
+        if a == self.once:
+            self.once = None
+            return "inconclusive", None, None
+        return ("proven", None, None) if a <= self.provable else ("inconclusive", None, None)
+
+
+@pytest.mark.parametrize("provable", [0.93, 0.99])
+def test_a_step_that_ran_out_of_time_does_not_cap_the_bisection_for_good(monkeypatch, provable):
+    """The first step (0.9 of the bound) runs out of time once; the rates below it settle at once, so the cap
+    it set is lifted and the bisection ends within its tolerance of what the screen can settle. Before, it
+    stayed below the first step (0.8998 here, whatever was provable)."""
+    import time as _time
+    from types import SimpleNamespace
+
+    import pbctune._certify._proof_rate as R
+
+    monkeypatch.setattr(R, "_prove_at", lambda sess, a, t0, dl: SimpleNamespace(status="proven", witness=None))
+    sess = _ScriptedSession(provable, once=0.9)
+    t0 = _time.perf_counter()
+    tried, proof, st, w = R._bisect(sess, 1.0, 2e-3, t0, t0 + 30.0, None, None, None)
+    assert tried[0] == (0.9, "inconclusive")
+    best = max(a for a, s in tried if s == "proven")
+    assert provable * (1 - 4e-3) <= best <= provable
+    assert proof is not None and st is None and w is None
+
+
+def test_a_witness_caps_the_bisection_for_good(monkeypatch):
+    """Above a witness's own rate nothing is tried again, however fast the rates below it settle."""
+    import time as _time
+    from types import SimpleNamespace
+
+    import pbctune._certify._proof_rate as R
+
+    monkeypatch.setattr(R, "_prove_at", lambda sess, a, t0, dl: SimpleNamespace(status="proven", witness=None))
+    sess = _ScriptedSession(0.99, once=None, refuted_above=0.8)
+    t0 = _time.perf_counter()
+    tried, proof, st, w = R._bisect(sess, 1.0, 2e-3, t0, t0 + 30.0, 1.0, None, None)
+    assert max(sess.calls[1:]) <= 0.8
+    assert max(a for a, s in tried if s == "proven") == pytest.approx(0.8, rel=4e-3)
+    assert st == "refuted" and w["rate_at_witness"] == 0.8

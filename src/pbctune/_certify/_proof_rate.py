@@ -14,7 +14,7 @@ import numpy as np
 from ._proof import SETUP, _falsify, _local_rate_of_S, _prove_at, _result, _session, _to_state
 from ._proof_result import Proof, claim_of
 
-__all__ = ["FACES_SCREEN_SHARE", "FACES_SHARE", "LEVEL_BACKOFF", "prove_rate"]
+__all__ = ["FACES_SCREEN_SHARE", "FACES_SHARE", "LEVEL_BACKOFF", "QUICK_SHARE", "SOFT_CAP_S", "prove_rate"]
 
 
 #: Levels tried below the claimed one when the faces' proof is inconclusive there: (relative drop, share of the
@@ -32,6 +32,13 @@ FACES_SHARE = 0.5
 #: `FACES_SHARE`). Measured (2 cores): PERA S1-S3's screens take 4-6 s there, the inertia-wheel pendulum's and
 #: the Pelican's under 1 s.
 FACES_SCREEN_SHARE = 0.15
+
+
+#: seconds left at which a bisection converged below a rate that only ran out of time tries above it again
+SOFT_CAP_S = 2.0
+
+#: a step whose screen took less than this share of its time lifts a cap that a time-out set (halfway to the bound)
+QUICK_SHARE = 0.25
 
 
 def _faces(make, level, adjust_level, t0, deadline):
@@ -93,7 +100,8 @@ def prove_rate(
     counts as failed; one whose time went to tracing programs on first use is tried once more, with the
     time it lost), and a rate the screen passes is re-proven in arb at once, so the best rate
     proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
-    to its own ``-Sdot/(2S)``. The budget is a hard deadline: the re-proof in arb stops at it
+    to its own ``-Sdot/(2S)``, a step that runs out of time lowers it only until a rate below it
+    settles at once or the bisection converges with time left (then it goes on halfway above). The budget is a hard deadline: the re-proof in arb stops at it
     (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
     a level whose set leaves the region (a face witness with ``S(w) <= c``) is
     lowered below ``S(w)`` until (a) is proven, and a level whose faces' proof is inconclusive
@@ -147,38 +155,9 @@ def prove_rate(
             claim_witness = dict(claim_witness, part="(c) Sdot + 2 alpha S > 0 in {S <= c}")
             claim_status = "refuted"
     hi = min(hi, alpha_max) if alpha_max is not None else hi
-    tried, lo, proof = [], 0.0, None
-    retried: set = set()  # rates tried again after a step that traced programs
-    lost = 0.0
-    a = 0.9 * hi
-    while time.perf_counter() < deadline and hi > 0 and a > 0:
-        remaining = deadline - time.perf_counter()
-        # a retried step gets back the time its first try lost to tracing (at most half of what is left)
-        step = min(max(lost, 1.0), 0.5 * remaining) if a in retried else max(0.3 * remaining, 1.0)
-        step_end = min(time.perf_counter() + step, deadline)
-        traced = sess.trace_s()
-        st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
-        if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:
-            retried.add(a)  # its time went to tracing programs on first use (1-7 s): the same rate again
-            lost = sess.trace_s() - traced
-            continue
-        if st == "proven":
-            # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
-            # rate proven so far is always in hand when the budget ends
-            pf = _prove_at(sess, a, t0, deadline)
-            st = pf.status
-            if pf.status == "proven":
-                proof, lo = pf, a
-            elif pf.status == "refuted" and pf.witness is not None:
-                w = pf.witness
-        tried.append((float(a), st))
-        if st != "proven":
-            hi = min(a, float(w.get("rate_at_witness", a))) if w is not None else a
-            if w is not None and claim_witness is None and alpha_max is not None and a <= alpha_max:
-                claim_status, claim_witness = "refuted", w
-        if hi - lo <= rel_tol * hi:
-            break
-        a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
+    tried, proof, claim_status, claim_witness = _bisect(
+        sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witness
+    )
     if proof is None:
         return _result(
             sess,
@@ -203,3 +182,58 @@ def prove_rate(
     proof.info["progress"] = list(sess.progress)
     proof.seconds = time.perf_counter() - t0
     return proof
+
+
+def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witness):
+    """`prove_rate`'s bisection on ``alpha`` below ``hi``: ``(tried, proof, claim_status, claim_witness)``.
+
+    A step that runs out of time caps the rates above it only until a lower step settles at once
+    (`QUICK_SHARE`) or the bisection converges below it with time left (`SOFT_CAP_S`); a witness's rate
+    caps them for good.
+    """
+    tried, lo, proof = [], 0.0, None
+    retried: set = set()  # rates tried again after a step that traced programs
+    lost = 0.0
+    # the bound no step can pass (a witness's rate); whether hi is only a step's time-out (or a bound above one,
+    # untested), and whether that time-out was lifted already
+    top, soft, lifted = hi, False, False
+    a = 0.9 * hi
+    while time.perf_counter() < deadline and hi > 0 and a > 0:
+        remaining = deadline - time.perf_counter()
+        # a retried step gets back the time its first try lost to tracing (at most half of what is left)
+        step = min(max(lost, 1.0), 0.5 * remaining) if a in retried else max(0.3 * remaining, 1.0)
+        step_end = min(time.perf_counter() + step, deadline)
+        traced, t_step = sess.trace_s(), time.perf_counter()
+        st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
+        quick = time.perf_counter() - t_step < QUICK_SHARE * step
+        if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:
+            retried.add(a)  # its time went to tracing programs on first use (1-7 s): the same rate again
+            lost = sess.trace_s() - traced
+            continue
+        if st == "proven":
+            # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
+            # rate proven so far is always in hand when the budget ends
+            pf = _prove_at(sess, a, t0, deadline)
+            st = pf.status
+            if pf.status == "proven":
+                proof, lo = pf, a
+                if soft and quick and not lifted:  # a rate below the time-out settled at once: the cap was the
+                    hi, lifted = 0.5 * (hi + top), True  # time, not the rate
+            elif pf.status == "refuted" and pf.witness is not None:
+                w = pf.witness
+        tried.append((float(a), st))
+        if st != "proven":
+            hi = min(a, float(w.get("rate_at_witness", a))) if w is not None else a
+            soft, lifted = w is None, False
+            if w is not None:
+                top = min(top, hi)
+            if w is not None and claim_witness is None and alpha_max is not None and a <= alpha_max:
+                claim_status, claim_witness = "refuted", w
+        if hi - lo <= rel_tol * hi:
+            # converged below a rate whose step ran out of time: the tree is finer now, so with a second left
+            # the bisection goes on above it (halfway to the bound), instead of stopping with time unused
+            if not (soft and hi < top * (1 - rel_tol) and deadline - time.perf_counter() > SOFT_CAP_S):
+                break
+            hi = 0.5 * (hi + top)
+        a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
+    return tried, proof, claim_status, claim_witness
