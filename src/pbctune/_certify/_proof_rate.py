@@ -35,7 +35,7 @@ FACES_SCREEN_SHARE = 0.15
 
 
 #: seconds left at which a bisection converged below a rate that only ran out of time tries above it again
-SOFT_CAP_S = 2.0
+SOFT_CAP_S = 1.0
 
 #: a step whose screen took less than this share of its time lifts a cap that a time-out set (halfway to the bound)
 QUICK_SHARE = 0.25

@@ -125,12 +125,8 @@ class SplitProver:
     """
 
     def __init__(self, base, n: int, level: float, near_factor: float = 4.0):
-        self.base = base
-        self.n = int(n)
-        self.level = float(level)
-        self.theta = base.theta
+        self.base, self.n, self.level, self.theta, self.d = base, int(n), float(level), base.theta, base.d
         self.h = base.h  # the full box (2 n): used by the sampled falsifier and the point checks
-        self.d = base.d
         self.hq, self.hp = base.h[: self.n], base.h[self.n :]
         self.hess0 = base.hess0
         self.near_factor = float(near_factor)
@@ -138,6 +134,7 @@ class SplitProver:
         self.point = base.point
         self.check_point = base.check_point
         self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
+        self.per_box = 0.0  # seconds per box split in `grow`'s last round
         self._h0_cols: Optional[list] = None  # S's and Sd's Hessians' e columns at 0, enclosed (`center_hull`)
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
@@ -484,9 +481,10 @@ class SplitProver:
         """Split failing boxes until all pass (``"proven"``), a witness is confirmed, or the budget ends.
 
         Same contract as `BoxProver.grow`: ``(status, tree, kinds, witness, boxes_examined)``. The tree is
-        screened once, then each round's children only (a box's tests do not depend on the others).
+        screened once, then each round's children only (a box's tests do not depend on the others). A round
+        is not started where the last one's seconds per box (of any call) say it would end past ``deadline``.
         """
-        examined = 0
+        examined, per_box = 0, self.per_box
         sc = self.screen(tree.E, alpha, k1_floor, faces, deadline=deadline)
         ok, kinds = sc["ok"], sc["kinds"]
         while True:
@@ -505,9 +503,10 @@ class SplitProver:
                     if w is not None:
                         return "refuted", tree, None, w, examined
             self.last_ok = (tree.depth, ok)  # what an inconclusive end leaves settled (`settled_fraction`)
-            if time.perf_counter() > deadline or len(tree.lo) + len(bad) > max_boxes:
+            t_round = time.perf_counter()
+            if t_round + per_box * len(bad) > deadline or len(tree.lo) + len(bad) > max_boxes:
                 return "inconclusive", tree, None, None, examined
-            good = np.nonzero(ok)[0]
+            good, traced = np.nonzero(ok)[0], self.base.trace_s  # tracing on first use is not a round's cost
             keep = tree.take(good)
             try:
                 child = self.split(tree.take(bad), self.levels, deadline)
@@ -515,6 +514,7 @@ class SplitProver:
                 return "inconclusive", tree, None, None, examined
             examined += len(child.lo)
             sc = self.screen(child.E, alpha, k1_floor, faces, deadline=deadline)
+            per_box = self.per_box = (time.perf_counter() - t_round - (self.base.trace_s - traced)) / len(bad)
             joined = _STree.join([keep, child], faces)
             assert joined is not None
             tree = joined
