@@ -101,7 +101,8 @@ def prove_rate(
     time it lost), and a rate the screen passes is re-proven in arb at once, so the best rate
     proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
     to its own ``-Sdot/(2S)``, a step that runs out of time lowers it only until a rate below it
-    settles at once or the bisection converges with time left (then it goes on halfway above). The budget is a hard deadline: the re-proof in arb stops at it
+    settles at once or the bisection converges with time left (then it goes on halfway above).
+    The budget is a hard deadline: the re-proof in arb stops at it
     (checked between chunks of leaves), and a proof it cuts short is "inconclusive". With ``adjust_level``,
     a level whose set leaves the region (a face witness with ``S(w) <= c``) is
     lowered below ``S(w)`` until (a) is proven, and a level whose faces' proof is inconclusive
