@@ -133,7 +133,9 @@ def test_a_step_that_ran_out_of_time_does_not_cap_the_bisection_for_good(monkeyp
 
     import pbctune._certify._proof_rate as R
 
-    monkeypatch.setattr(R, "_prove_at", lambda sess, a, t0, dl: SimpleNamespace(status="proven", witness=None))
+    monkeypatch.setattr(
+        R, "_prove_at", lambda sess, a, t0, dl: SimpleNamespace(status="proven", witness=None, proven_rate=a)
+    )
     sess = _ScriptedSession(provable, once=0.9)
     t0 = _time.perf_counter()
     tried, proof, st, w = R._bisect(sess, 1.0, 2e-3, t0, t0 + 30.0, None, None, None)
@@ -150,10 +152,39 @@ def test_a_witness_caps_the_bisection_for_good(monkeypatch):
 
     import pbctune._certify._proof_rate as R
 
-    monkeypatch.setattr(R, "_prove_at", lambda sess, a, t0, dl: SimpleNamespace(status="proven", witness=None))
+    monkeypatch.setattr(
+        R, "_prove_at", lambda sess, a, t0, dl: SimpleNamespace(status="proven", witness=None, proven_rate=a)
+    )
     sess = _ScriptedSession(0.99, once=None, refuted_above=0.8)
     t0 = _time.perf_counter()
     tried, proof, st, w = R._bisect(sess, 1.0, 2e-3, t0, t0 + 30.0, 1.0, None, None)
     assert max(sess.calls[1:]) <= 0.8
     assert max(a for a, s in tried if s == "proven") == pytest.approx(0.8, rel=4e-3)
     assert st == "refuted" and w["rate_at_witness"] == 0.8
+
+
+def test_small_gains_whose_re_proof_takes_long_are_re_proven_once_at_the_end(monkeypatch):
+    """A re-proof in arb that takes a large share of the time left (0.3 s of at most 3 s here) is put off for
+    rates less than 10 % above the proven one: the bisection goes on with the screen alone, and the largest
+    rate screened is re-proven at the end, in the time kept for it."""
+    import time as _time
+    from types import SimpleNamespace
+
+    import pbctune._certify._proof_rate as R
+
+    proved = []
+
+    def slow_prove_at(sess, a, t0, dl):
+        proved.append(a)
+        _time.sleep(0.3)
+        return SimpleNamespace(status="proven", witness=None, proven_rate=a)
+
+    monkeypatch.setattr(R, "_prove_at", slow_prove_at)
+    sess = _ScriptedSession(0.99)
+    sess.tree = SimpleNamespace(lo=np.zeros((1000, 2)))
+    t0 = _time.perf_counter()
+    tried, proof, st, w = R._bisect(sess, 1.0, 2e-3, t0, t0 + 3.0, None, None, None)
+    screened = [a for a, s in tried if s == "screened"]
+    assert screened, tried
+    assert tried[-1] == (max(screened), "proven") and proof.proven_rate == max(screened)
+    assert len(proved) < sum(s in ("proven", "screened") for _, s in tried)

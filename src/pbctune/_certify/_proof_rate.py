@@ -14,7 +14,16 @@ import numpy as np
 from ._proof import SETUP, _falsify, _local_rate_of_S, _prove_at, _result, _session, _to_state
 from ._proof_result import Proof, claim_of
 
-__all__ = ["FACES_SCREEN_SHARE", "FACES_SHARE", "LEVEL_BACKOFF", "QUICK_SHARE", "SOFT_CAP_S", "prove_rate"]
+__all__ = [
+    "FACES_SCREEN_SHARE",
+    "FACES_SHARE",
+    "DEFER_GAIN",
+    "DEFER_SHARE",
+    "LEVEL_BACKOFF",
+    "QUICK_SHARE",
+    "SOFT_CAP_S",
+    "prove_rate",
+]
 
 
 #: Levels tried below the claimed one when the faces' proof is inconclusive there: (relative drop, share of the
@@ -39,6 +48,11 @@ SOFT_CAP_S = 1.0
 
 #: a step whose screen took less than this share of its time lifts a cap that a time-out set (halfway to the bound)
 QUICK_SHARE = 0.25
+
+#: a screened rate less than this much above the proven one whose re-proof in arb (the last one's seconds per
+#: leaf) would take more than `DEFER_SHARE` of the time left is re-proven at the end, with the time kept for it
+DEFER_GAIN = 0.1
+DEFER_SHARE = 0.05
 
 
 def _faces(make, level, adjust_level, t0, deadline):
@@ -198,12 +212,22 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
     # the bound no step can pass (a witness's rate); whether hi is only a step's time-out (or a bound above one,
     # untested), and whether that time-out was lifted already
     top, soft, lifted = hi, False, False
+    # the largest rate the screen passed whose re-proof in arb was put off, and arb's seconds per leaf (last one)
+    pending, per_leaf = None, 0.0
+    lo_reset = None  # the proven rate when the bisection last went on above a time-out
+
+    def leaves():
+        return len(sess.tree.lo) if getattr(sess, "tree", None) is not None else 1
+
+    def end():  # the steps' deadline: a put-off re-proof keeps the time it needs
+        return deadline - (1.5 * per_leaf * leaves() + 0.2 if pending is not None else 0.0)
+
     a = 0.9 * hi
-    while time.perf_counter() < deadline and hi > 0 and a > 0:
-        remaining = deadline - time.perf_counter()
+    while time.perf_counter() < end() and hi > 0 and a > 0:
+        remaining = end() - time.perf_counter()
         # a retried step gets back the time its first try lost to tracing (at most half of what is left)
         step = min(max(lost, 1.0), 0.5 * remaining) if a in retried else max(0.3 * remaining, 1.0)
-        step_end = min(time.perf_counter() + step, deadline)
+        step_end = min(time.perf_counter() + step, end())
         traced, t_step = sess.trace_s(), time.perf_counter()
         st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
         quick = time.perf_counter() - t_step < QUICK_SHARE * step
@@ -211,19 +235,27 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
             retried.add(a)  # its time went to tracing programs on first use (1-7 s): the same rate again
             lost = sess.trace_s() - traced
             continue
+        if st == "proven" and proof is not None and a < proof.proven_rate * (1 + DEFER_GAIN):
+            # a small gain whose re-proof would take a large share of the time left: put off to the end
+            if per_leaf * leaves() > DEFER_SHARE * remaining:
+                st, pending = "screened", a
         if st == "proven":
             # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
             # rate proven so far is always in hand when the budget ends
+            t_arb = time.perf_counter()
             pf = _prove_at(sess, a, t0, deadline)
+            per_leaf = (time.perf_counter() - t_arb) / leaves()
             st = pf.status
             if pf.status == "proven":
-                proof, lo = pf, a
-                if soft and quick and not lifted:  # a rate below the time-out settled at once: the cap was the
-                    hi, lifted = 0.5 * (hi + top), True  # time, not the rate
+                proof, pending = pf, None
             elif pf.status == "refuted" and pf.witness is not None:
                 w = pf.witness
         tried.append((float(a), st))
-        if st != "proven":
+        if st in ("proven", "screened"):
+            lo = a
+            if soft and quick and not lifted:  # a rate below the time-out settled at once: the cap was the time,
+                hi, lifted = 0.5 * (hi + top), True  # not the rate
+        else:
             hi = min(a, float(w.get("rate_at_witness", a))) if w is not None else a
             soft, lifted = w is None, False
             if w is not None:
@@ -233,8 +265,14 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
         if hi - lo <= rel_tol * hi:
             # converged below a rate whose step ran out of time: the tree is finer now, so with a second left
             # the bisection goes on above it (halfway to the bound), instead of stopping with time unused
-            if not (soft and hi < top * (1 - rel_tol) and deadline - time.perf_counter() > SOFT_CAP_S):
+            again = soft and hi < top * (1 - rel_tol) and end() - time.perf_counter() > SOFT_CAP_S
+            if not again or (lo_reset is not None and lo <= lo_reset):  # once more only after a gain
                 break
-            hi = 0.5 * (hi + top)
+            hi, lo_reset = 0.5 * (hi + top), lo
         a = 0.5 * (lo + hi) if lo > 0 else 0.5 * hi
+    if pending is not None:  # the put-off re-proof of the largest rate the screen passed
+        pf = _prove_at(sess, pending, t0, deadline)
+        tried.append((float(pending), pf.status))
+        if pf.status == "proven":
+            proof = pf
     return tried, proof, claim_status, claim_witness
