@@ -113,7 +113,8 @@ def prove_rate(
     from ``0.9 hi``; each step's screen gets at most 30 % of the budget left (a step that runs out
     counts as failed; one whose time went to tracing programs on first use is tried once more, with the
     time it lost), and a rate the screen passes is re-proven in arb at once, so the best rate
-    proven so far is in hand whenever the budget ends; a confirmed witness lowers ``hi``
+    proven so far is in hand whenever the budget ends (a gain under `DEFER_GAIN` whose re-proof
+    would take long is re-proven at the end, in the time kept for it); a confirmed witness lowers ``hi``
     to its own ``-Sdot/(2S)``, a step that runs out of time lowers it only until a rate below it
     settles at once or the bisection converges with time left (then it goes on halfway above).
     The budget is a hard deadline: the re-proof in arb stops at it
@@ -240,8 +241,8 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
             if per_leaf * leaves() > DEFER_SHARE * remaining:
                 st, pending = "screened", a
         if st == "proven":
-            # every screened rate is re-proven in arb at once (the hard deadline may cut it short): the best
-            # rate proven so far is always in hand when the budget ends
+            # a screened rate is re-proven in arb at once (the hard deadline may cut it short): the best rate
+            # proven so far is in hand when the budget ends
             t_arb = time.perf_counter()
             pf = _prove_at(sess, a, t0, deadline)
             per_leaf = (time.perf_counter() - t_arb) / leaves()
