@@ -204,8 +204,9 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
     """`prove_rate`'s bisection on ``alpha`` below ``hi``: ``(tried, proof, claim_status, claim_witness)``.
 
     A step that runs out of time caps the rates above it only until a lower step settles at once
-    (`QUICK_SHARE`) or the bisection converges below it with time left (`SOFT_CAP_S`); a witness's rate
-    caps them for good.
+    (`QUICK_SHARE`) or the bisection converges below it with time left (`SOFT_CAP_S`; again only after a
+    gain); a witness's rate caps them for good. A small gain whose arb re-proof would take long is recorded
+    as ``"screened"`` and the largest one re-proven at the end (`DEFER_GAIN`, `DEFER_SHARE`).
     """
     tried, lo, proof = [], 0.0, None
     retried: set = set()  # rates tried again after a step that traced programs
