@@ -313,8 +313,9 @@ class _Session:
             return ("inconclusive", None)  # not cached: a later call with more time may finish
         return self.faces
 
-    def screen(self, alpha, deadline):
-        """Screen (numpy intervals) the decrease at ``alpha`` on the persistent tree: (status, kinds, witness)."""
+    def screen(self, alpha, deadline, last=False):
+        """Screen (numpy intervals) the decrease at ``alpha`` on the persistent tree: (status, kinds, witness);
+        ``last``: ``deadline`` is the proof's own (`SplitProver.grow` does not start a round it would overrun)."""
         pr = self.pr
         with self._timed("(c) decrease: screen"):
             if self.tree is None:
@@ -327,6 +328,7 @@ class _Session:
                 self.k1_floor,
                 deadline=deadline,
                 max_boxes=self.max_boxes,
+                **({"last": last} if isinstance(pr, SplitProver) else {}),
                 witness_fn=_witness_fn(pr, alpha, self.level, False),
             )
         self.tree = tree

@@ -231,7 +231,7 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
         step = min(max(lost, 1.0), 0.5 * remaining) if a in retried else max(0.3 * remaining, 1.0)
         step_end = min(time.perf_counter() + step, end())
         traced, t_step = sess.trace_s(), time.perf_counter()
-        st, kinds, w = sess.screen(a, step_end)  # a hard step ends early
+        st, kinds, w = sess.screen(a, step_end, last=step_end >= end())  # a hard step ends early
         quick = time.perf_counter() - t_step < QUICK_SHARE * step
         if st == "inconclusive" and w is None and sess.trace_s() > traced and a not in retried:
             retried.add(a)  # its time went to tracing programs on first use (1-7 s): the same rate again

@@ -477,12 +477,13 @@ class SplitProver:
             pts.append(np.hstack([m, sgn * np.sign(b) * P]))
         return np.vstack(pts)
 
-    def grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None):
+    def grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None, last=False):
         """Split failing boxes until all pass (``"proven"``), a witness is confirmed, or the budget ends.
 
         Same contract as `BoxProver.grow`: ``(status, tree, kinds, witness, boxes_examined)``. The tree is
-        screened once, then each round's children only (a box's tests do not depend on the others). A round
-        is not started where the last one's seconds per box (of any call) say it would end past ``deadline``.
+        screened once, then each round's children only (a box's tests do not depend on the others). With
+        ``last`` (``deadline`` is the proof's own), a round is not started where the last one's seconds per box
+        (of any call) say it would end past it.
         """
         examined, per_box = 0, self.per_box
         sc = self.screen(tree.E, alpha, k1_floor, faces, deadline=deadline)
@@ -504,7 +505,7 @@ class SplitProver:
                         return "refuted", tree, None, w, examined
             self.last_ok = (tree.depth, ok)  # what an inconclusive end leaves settled (`settled_fraction`)
             t_round = time.perf_counter()
-            if t_round + per_box * len(bad) > deadline or len(tree.lo) + len(bad) > max_boxes:
+            if t_round + last * per_box * len(bad) > deadline or len(tree.lo) + len(bad) > max_boxes:
                 return "inconclusive", tree, None, None, examined
             good, traced = np.nonzero(ok)[0], self.base.trace_s  # tracing on first use is not a round's cost
             keep = tree.take(good)
