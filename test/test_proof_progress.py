@@ -113,7 +113,7 @@ class _ScriptedSession:
     def trace_s(self):
         return 0.0
 
-    def screen(self, a, end):
+    def screen(self, a, end, last=False):
         self.calls.append(a)
         if a > self.refuted_above:
             return "refuted", None, {"rate_at_witness": self.refuted_above, "z": np.zeros(2)}
