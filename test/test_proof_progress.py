@@ -109,6 +109,7 @@ class _ScriptedSession:
 
     def __init__(self, provable, once=None, refuted_above=np.inf):
         self.provable, self.once, self.refuted_above, self.calls = provable, once, refuted_above, []
+        self.tree = None  # no partition: one leaf
 
     def trace_s(self):
         return 0.0

@@ -328,7 +328,7 @@ class _Session:
                 self.k1_floor,
                 deadline=deadline,
                 max_boxes=self.max_boxes,
-                **({"last": last} if isinstance(pr, SplitProver) else {}),
+                last=last,
                 witness_fn=_witness_fn(pr, alpha, self.level, False),
             )
         self.tree = tree

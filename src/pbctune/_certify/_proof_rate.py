@@ -219,7 +219,7 @@ def _bisect(sess, hi, rel_tol, t0, deadline, alpha_max, claim_status, claim_witn
     lo_reset = None  # the proven rate when the bisection last went on above a time-out
 
     def leaves():
-        return len(sess.tree.lo) if getattr(sess, "tree", None) is not None else 1
+        return len(sess.tree.lo) if sess.tree is not None else 1
 
     def end():  # the steps' deadline: a put-off re-proof keeps the time it needs
         return deadline - (1.5 * per_leaf * leaves() + 0.2 if pending is not None else 0.0)

@@ -388,12 +388,16 @@ def _join(Es):
     return out
 
 
-def _grow(self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None, chunk=4096):
+def _grow(
+    self, tree, alpha, level, k1_floor, *, deadline, max_boxes, faces=False, witness_fn=None, chunk=4096, last=False
+):
     """Split failing leaves until all pass the screen (``"proven"``), a witness is confirmed, or the budget ends.
 
     Returns ``(status, tree, kinds, witness, boxes_examined)``: ``kinds`` per leaf of the final tree in
     {"drop", "far", "near"} when proven. Centres of failing boxes with ``V > 0`` (or, for ``faces``,
     ``S <= c``) in float are passed to ``witness_fn(points)``, which returns a confirmed witness or None.
+    ``last`` (``deadline`` is the proof's own) changes nothing here: a round stops at the deadline between
+    chunks of children, so it cannot overrun it (`SplitProver.grow` predicts its rounds instead).
     """
     examined = 0
     # the tree is screened once, then each round's children only (a box's tests do not depend on the others);

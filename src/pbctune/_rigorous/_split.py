@@ -485,7 +485,7 @@ class SplitProver:
         ``last`` (``deadline`` is the proof's own), a round is not started where the last one's seconds per box
         (of any call) say it would end past it.
         """
-        examined, per_box = 0, self.per_box
+        examined = 0
         sc = self.screen(tree.E, alpha, k1_floor, faces, deadline=deadline)
         ok, kinds = sc["ok"], sc["kinds"]
         while True:
@@ -505,7 +505,7 @@ class SplitProver:
                         return "refuted", tree, None, w, examined
             self.last_ok = (tree.depth, ok)  # what an inconclusive end leaves settled (`settled_fraction`)
             t_round = time.perf_counter()
-            if t_round + last * per_box * len(bad) > deadline or len(tree.lo) + len(bad) > max_boxes:
+            if t_round + last * self.per_box * len(bad) > deadline or len(tree.lo) + len(bad) > max_boxes:
                 return "inconclusive", tree, None, None, examined
             good, traced = np.nonzero(ok)[0], self.base.trace_s  # tracing on first use is not a round's cost
             keep = tree.take(good)
@@ -515,7 +515,7 @@ class SplitProver:
                 return "inconclusive", tree, None, None, examined
             examined += len(child.lo)
             sc = self.screen(child.E, alpha, k1_floor, faces, deadline=deadline)
-            per_box = self.per_box = (time.perf_counter() - t_round - (self.base.trace_s - traced)) / len(bad)
+            self.per_box = (time.perf_counter() - t_round - (self.base.trace_s - traced)) / len(bad)
             joined = _STree.join([keep, child], faces)
             assert joined is not None
             tree = joined
