@@ -203,7 +203,7 @@ def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_canno
     sc = pr.screen(E, alpha, sess.k1_floor)
     shifted = np.nonzero(sc["ok"] & E["shifted"] & (sc["kinds"] == "far"))[0]
     assert set(shifted) >= {0}
-    from pbctune._rigorous._split import _STree
+    from pbctune._rigorous._split_tree import _STree
 
     tree = _STree(lo, hi, np.zeros(len(lo), int), E, False).take(shifted)
     res = pr.confirm_tree(tree, sc["kinds"][shifted], alpha, level, sess.k1_floor)
@@ -345,7 +345,7 @@ def test_face_forms_around_the_momentum_minimizer_enclose_S_and_drop_soundly(pel
             assert not inside[k]
     assert E["drop"].any() and inside.any()
     # arb re-proves the dropped boxes, and refuses to drop any box holding a sampled point with S <= c
-    from pbctune._rigorous._split import _STree
+    from pbctune._rigorous._split_tree import _STree
 
     tree = _STree(lo, hi, np.zeros(K, int), E, True)
     res = pr.confirm_tree(tree, np.full(K, "drop"), 0.0, level, 0.0)
@@ -358,7 +358,7 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
     of S and Sd, by autodiff), and the leaves they prove are the leaves a fresh evaluation proves."""
     import jax
 
-    from pbctune._rigorous._split import _STree
+    from pbctune._rigorous._split_tree import _STree
 
     cl, fam, region, level, _ = pelican_session
     sess = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split")
@@ -408,3 +408,4 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
         lo, hi = tree.E["raw_HSd"][0][k, 3], tree.E["raw_HSd"][1][k, 3]
         tol = 1e-12 * max(1.0, np.abs(H).max())
         assert np.all((lo - tol <= H) & (H <= hi + tol))
+

@@ -55,7 +55,6 @@ from typing import Any, Optional
 import numpy as np
 
 from ._arb import arb_precision
-from ._bnb import _join, _take
 from ._interval_sound import SoundIntervalBackend
 from ._jaxpr import evaluate
 from ._psd import eig_upper_interval, psd_scaled
@@ -74,6 +73,7 @@ from ._split_forms import (
     tau_search,
 )
 from ._split_refine import center_hull, center_pp, shift_forms
+from ._split_tree import _OutOfTime, _STree, _Unsplittable
 
 __all__ = ["SplitProver"]
 
@@ -562,39 +562,8 @@ class SplitProver:
         return confirm_chunk(self, tree, idx, kinds, A2, C, k1_floor, deadline)
 
 
-class _Unsplittable(Exception):
-    """A failing box has no width left to bisect."""
-
-
-class _OutOfTime(Exception):
-    """The deadline passed while the children of a round were being enclosed."""
-
-
 def _mask_free(M, free):
     """Bounds of the p-p Hessian with the fixed coordinates' rows and columns replaced by the identity's."""
     keep = free[:, :, None] & free[:, None, :]
     eye = np.eye(free.shape[1])[None] * _mask_value(M[1], free)[:, None, None]
     return np.where(keep, M[0], eye), np.where(keep, M[1], eye)
-
-
-class _STree:
-    """Leaves of a partition of ``E0`` (or of its faces) with their cached enclosures."""
-
-    def __init__(self, lo, hi, depth, E, faces: bool):
-        self.lo, self.hi, self.depth, self.E, self.faces = lo, hi, depth, E, faces
-
-    def take(self, idx):
-        return _STree(self.lo[idx], self.hi[idx], self.depth[idx], _take(self.E, idx), self.faces)
-
-    @staticmethod
-    def join(trees, faces) -> Optional["_STree"]:
-        trees = [t for t in trees if len(t.lo)]
-        if not trees:
-            return None
-        return _STree(
-            np.vstack([t.lo for t in trees]),
-            np.vstack([t.hi for t in trees]),
-            np.concatenate([t.depth for t in trees]),
-            _join([t.E for t in trees]),
-            faces,
-        )
