@@ -409,3 +409,32 @@ def test_arb_reproof_reads_the_screens_sound_enclosures(pelican_session):
         tol = 1e-12 * max(1.0, np.abs(H).max())
         assert np.all((lo - tol <= H) & (H <= hi + tol))
 
+
+def test_split_encloses_a_round_in_chunks_of_bounded_seconds(pend):
+    """`SplitProver.split` sizes its chunks by the last chunk's seconds per box (`CHUNK_S`): the same children
+    and enclosures as in one chunk, and a deadline that passes between chunks ends the round (`_OutOfTime`)."""
+    from pbctune._rigorous._split import CHUNK_S
+    from pbctune._rigorous._split_tree import _OutOfTime
+
+    cl, fam, region = pend
+    pr = _session(cl, (fam, [EPS]), region, LEVEL, None, 10**6, 0, "split").pr
+    tree = pr.split(pr.root(False), 5)  # 32 boxes
+    whole = pr.split(tree, 1)  # one chunk: the pendulum's boxes take far less than CHUNK_S / 1024 each
+    sizes, enclose = [], pr.enclose
+
+    def recorded(lo, hi, *args, **kw):
+        sizes.append(len(lo))
+        return enclose(lo, hi, *args, **kw)
+
+    pr.enclose = recorded
+    pr.enclose_s[False] = CHUNK_S / 8  # as if a box took an eighth of a chunk's seconds
+    chunked = pr.split(tree, 1)
+    assert sizes[0] == 8 and sum(sizes) == len(chunked.lo) == 2 * len(tree.lo) == 64
+    assert np.array_equal(chunked.lo, whole.lo) and np.array_equal(chunked.hi, whole.hi)
+    for key in ("s0", "sd0", "CSd"):
+        for b in range(2):
+            np.testing.assert_array_equal(chunked.E[key][b], whole.E[key][b])
+    assert pr.enclose_s[False] < CHUNK_S / 8  # measured: the pendulum's boxes take far less
+    pr.enclose_s[False] = CHUNK_S / 8
+    with pytest.raises(_OutOfTime):
+        pr.split(tree, 1, deadline=time.perf_counter() - 1.0)

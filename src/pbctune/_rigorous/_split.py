@@ -91,6 +91,11 @@ TAU_GRID = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 #: relative room left between the screen's p bounds and the bound arb must prove below them
 P_ROOM = 1e-4
 
+#: a round's children are enclosed in chunks of at most 1,024 boxes and of about this many seconds by the last
+#: chunk's seconds per box (faces and decrease apart), so that a deadline is overrun by one such chunk at most:
+#: the UR5's face boxes (12 states) take 34 ms each, and one chunk of 384 took a 60-s proof to 85 s
+CHUNK_S = 2.0
+
 
 def _bounds(bk, v):
     lo, hi = bk.bounds(v)
@@ -135,6 +140,7 @@ class SplitProver:
         self.check_point = base.check_point
         self.last_ok: Optional[tuple] = None  # (depths, passed) of the last screen: `grow`'s inconclusive end
         self.per_box = 0.0  # seconds per box split in `grow`'s last round
+        self.enclose_s = {False: 0.0, True: 0.0}  # seconds per box of the last chunk `split` enclosed (faces: True)
         self._h0_cols: Optional[list] = None  # S's and Sd's Hessians' e columns at 0, enclosed (`center_hull`)
 
     # ------------------------------------------------------------ enclosures (any backend; float bounds out)
@@ -448,11 +454,13 @@ class SplitProver:
             lo2[K + np.arange(K), dim] = mid
             d2 = np.concatenate([d2, d2]) + 1
             parent = np.concatenate([parent, parent])
-        parts = []
-        for s in range(0, len(lo2), 1024):
-            if time.perf_counter() > deadline:  # a hard deadline: the caller reports "inconclusive"
+        parts, s = [], 0
+        while s < len(lo2):
+            t = time.perf_counter()
+            if t > deadline:  # a hard deadline: the caller reports "inconclusive"
                 raise _OutOfTime()
-            sl = slice(s, s + 1024)
+            per = self.enclose_s[tree.faces]
+            sl = slice(s, s + (int(np.clip(CHUNK_S / per, 8, 1024)) if per > 0 else 1024))
             if tree.faces:
                 fj = tree.E["fj"][parent][sl]
                 fs = tree.E["fs"][parent][sl]
@@ -460,6 +468,8 @@ class SplitProver:
             else:
                 E = self.enclose(lo2[sl], hi2[sl])
             parts.append(_STree(lo2[sl], hi2[sl], d2[sl], E, tree.faces))
+            s += len(lo2[sl])
+            self.enclose_s[tree.faces] = (time.perf_counter() - t) / len(lo2[sl])
         out = _STree.join(parts, tree.faces)
         assert out is not None
         return out
