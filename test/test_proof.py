@@ -158,3 +158,75 @@ def test_a_round_cut_by_the_deadline_leaves_a_partition(pend, cut):
     inside = (tree.lo[None] <= Z[:, None]) & (Z[:, None] <= tree.hi[None])
     assert np.all(np.all(inside, axis=2).sum(axis=1) == 1)
     assert cut == 0.0 or len(tree.lo) > 1
+
+
+def test_dissipation_form_of_sdot_equals_the_traced_one():
+    """`_model_functions`: Sdot with its energy part as ``-grad_p H_d^T D_d grad_p H_d`` (F_d's skew part
+    dropped) equals ``grad S . F_d grad H_d`` as traced, at random states of two closed loops' default regions,
+    for S with ``Phi = A^T`` and with a random constant ``Phi`` (relative 1e-12); `skew_structure` holds for each."""
+    import jax
+    import jax.numpy as jnp
+
+    from pbctune._certify._proof import _model_functions, skew_structure
+
+    m = pb.models
+    loops = [
+        pb.pid_pbc(m.pelican(), kp=[5, 5], ki=[50, 50], kd=[1, 2], q_star=[0.6, -0.4]),  # J = E^-1 (B^T - B) E^-T
+        m.ball_and_beam_ida_pbc(m.ball_and_beam(damping=[[0.2, 0.1], [0.1, 0.3]])),  # J depends on p
+    ]
+    rng = np.random.default_rng(3)
+    for cl in loops:
+        assert skew_structure(cl)
+        cf, n = pb.canonical_form(cl), cl.n
+        h = pb.default_region(cl).half_widths(n)
+        for fam, th in (
+            (pb.LyapunovFamily(cf, "phi", "AT"), [0.01]),
+            (pb.LyapunovFamily(cf, "constant"), 0.01 * rng.normal(size=n * n)),
+        ):
+            W = jnp.asarray(rng.uniform(-1, 1, (64, 2 * n)) * h)
+            new, old = (
+                np.asarray(jax.vmap(lambda w, f=f: f(w, jnp.asarray(th, float)))(W))
+                for f in (_model_functions(cl, fam, "original", d)[1] for d in (True, False))
+            )
+            np.testing.assert_allclose(new, old, rtol=1e-12, atol=1e-12 * np.abs(old).max())
+            assert not np.array_equal(new, old)  # a different program: the forms agree, not the code
+
+
+def test_sdot_stays_as_traced_where_the_interconnection_is_not_skew():
+    """A closed loop whose ``J`` is not skew-symmetric (``J = [[0.3]]`` on the pendulum) fails `skew_structure`
+    (as does a random matrix), and its Sdot is then the traced one, bit for bit; a skew one passes."""
+    import jax
+    import jax.numpy as jnp
+
+    from pbctune._certify._proof import _model_functions, skew_structure
+
+    sysm = pb.models.pendulum()
+
+    def ud(q):
+        return 2.0 * (1 - jnp.cos(q[0] - 0.5)) + 0.5 * (q[0] - 0.5) ** 2
+
+    cl = pb.ida_pbc(sysm, lambda q: sysm.M(q), ud, [0.5], 1.0, J=lambda q, p: jnp.array([[0.3]]))
+    assert not skew_structure(cl)
+    fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
+    W = jnp.asarray(np.random.default_rng(0).uniform(-0.5, 0.5, (32, 2)))
+    th = jnp.asarray([0.05])
+    a, b = (
+        np.asarray(jax.vmap(lambda w, f=f: f(w, th))(W))
+        for f in (_model_functions(cl, fam, "original", d)[1] for d in (True, False))
+    )
+    assert np.array_equal(a, b)
+
+    class Fake:  # F_d + blockdiag(0, D_d) = K: skew passes, anything else fails
+        n, q_star = 2, np.zeros(2)
+
+        def __init__(self, K):
+            self.K = jnp.asarray(K)
+
+        def Fd(self, q, p):
+            return self.K + 0.0 * jnp.sum(q + p)
+
+        def Dd(self, q, p):
+            return jnp.zeros((2, 2))
+
+    A = np.random.default_rng(1).normal(size=(4, 4))
+    assert skew_structure(Fake(A - A.T)) and not skew_structure(Fake(A))

@@ -20,13 +20,14 @@ from pbctune._rigorous._split_refine import program, third_p_bounds
 @pytest.fixture(scope="module")
 def bb():
     """The ball and beam's IDA-PBC (natural damping), its optimized certificate and a split session at its level:
-    its J is p-dependent and skew (``v^T J v`` cancels exactly), the case the centered form is for."""
+    its J is p-dependent and skew (``v^T J v`` cancels exactly), the case the centered form is for. Sdot as traced
+    (``dissipation=False``): the dissipation form, which proofs use, drops those terms before any enclosure."""
     m = pb.models
     cl = m.ball_and_beam_ida_pbc(m.ball_and_beam(damping=[[0.2, 0.1], [0.1, 0.3]]))
     cert = pb.certify(cl, empirical=False)
     c = claim_of(cert, cert.best.name)
     level = cert.best.level * (1 - 1e-6)
-    sess = _session(c["closed_loop"], c["lyapunov"], c["region"], level, None, 10**6, 0, "split")
+    sess = _session(c["closed_loop"], c["lyapunov"], c["region"], level, None, 10**6, 0, "split", dissipation=False)
     return c, cert, sess
 
 
@@ -41,7 +42,7 @@ def _boxes(pr, rng, k):
 def _sd(c):
     """Sd of the session's claim as a JAX function of ``(z, theta)`` (the provers' own coordinates)."""
     fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
-    return _model_functions(c["closed_loop"], fam, c["region"].coordinates)[1]
+    return _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)[1]
 
 
 def _samples(rng, lo, hi, P, k):
@@ -167,7 +168,7 @@ def test_second_order_value_forms_enclose_and_are_narrower(bb):
     fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
     S, Sd = (
         jax.jit(jax.vmap(f, in_axes=(0, None)))
-        for f in _model_functions(c["closed_loop"], fam, c["region"].coordinates)
+        for f in _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)
     )
     rng = np.random.default_rng(8)
     lo, hi = _boxes(pr, rng, 16)
@@ -219,7 +220,7 @@ def test_averaged_hull_blocks_enclose_the_near_tests_integrals_and_are_narrower(
     pr.center(E, np.arange(len(lo)), hull=True)
     assert np.array_equal(E["hull_done"], ok)
     fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
-    fS, fSd = _model_functions(c["closed_loop"], fam, c["region"].coordinates)
+    fS, fSd = _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)
     hess = [jax.jit(jax.vmap(jax.hessian(f), in_axes=(0, None))) for f in (fS, fSd)]
     tq, wq = _gauss01(12)
     ratios = []

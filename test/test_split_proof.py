@@ -144,12 +144,13 @@ def test_split_score_bisects_where_the_forms_lose_most():
 
 @pytest.fixture(scope="module")
 def pelican_session():
-    """Pelican arm under PID-PBC: ``M(q)`` varies, so ``Sd`` is cubic in ``p`` and strongly concave in one direction."""
+    """Pelican arm under PID-PBC: ``M(q)`` varies, so ``Sd`` is cubic in ``p`` and strongly concave in one direction.
+    Sdot as traced (``dissipation=False``), with the cancelling terms the second chances were built for."""
     cl = pb.pid_pbc(pb.models.pelican(), kp=[5, 5], ki=[50, 50], q_star=[0.6, -0.4])
     fam = pb.LyapunovFamily(pb.canonical_form(cl), "phi", "AT")
     region = pb.Box(q_radius=0.1, p_radius=[0.19537272, 0.02284242])
     level = 0.0101
-    sess = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split")
+    sess = _session(cl, (fam, [0.0103107]), region, level, None, 10**6, 0, "split", dissipation=False)
     return cl, fam, region, level, sess
 
 
@@ -159,7 +160,8 @@ def _point_fns(cl, fam, region, op):
 
     from pbctune._certify._proof import _model_functions
 
-    return tuple(jax.jit(jax.vmap(op(f), in_axes=(0, None))) for f in _model_functions(cl, fam, region.coordinates))
+    fns = _model_functions(cl, fam, region.coordinates, dissipation=False)
+    return tuple(jax.jit(jax.vmap(op(f), in_axes=(0, None))) for f in fns)
 
 
 def test_shifted_far_forms_enclose_the_true_values_and_prove_what_p0_forms_cannot(pelican_session):

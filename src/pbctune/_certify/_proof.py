@@ -79,8 +79,37 @@ def bottleneck(seconds: dict, progress: list) -> str:
 
 
 # ----------------------------------------------------------------------------- S and Sdot of the closed loop
-def _model_functions(cl, fam, coordinates):
-    """``S(z, theta)``, ``Sdot(z, theta)`` with ``z`` the region's coordinates centred at ``x*``."""
+#: relative tolerance of `skew_structure` (float programs of a skew J, as E^-1 (B^T - B) E^-T, are skew to rounding)
+SKEW_RTOL = 1e-9
+
+
+def skew_structure(cl, states: int = 8, seed: int = 0) -> bool:
+    """Whether ``K = F_d + blockdiag(0, D_d)`` (the blocks ``M^-1 M_d``, ``-M_d M^-1`` and ``J`` of (17)) is
+    skew-symmetric at ``x*`` and at ``states`` random states around it, to `SKEW_RTOL` of its largest entry.
+
+    Where it is (``M``, ``M_d`` symmetric and ``J`` skew, as (16) requires), ``grad H_d . F_d grad H_d =
+    -grad_p H_d^T D_d grad_p H_d`` exactly, and the proof takes Sdot's energy part in that form (`ASSUMPTIONS`).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    n = cl.n
+    rng = np.random.default_rng(seed)
+    qs = np.asarray(cl.q_star, dtype=np.float64)
+    Q = np.vstack([qs, qs + rng.uniform(-0.5, 0.5, (states, n))])
+    P = np.vstack([np.zeros(n), rng.uniform(-1.0, 1.0, (states, n))])
+
+    def residual(q, p):
+        K = cl.Fd(q, p).at[n:, n:].add(cl.Dd(q, p))
+        return jnp.max(jnp.abs(K + K.T)), jnp.max(jnp.abs(K))
+
+    r, k = (np.asarray(a) for a in jax.jit(jax.vmap(residual))(jnp.asarray(Q), jnp.asarray(P)))
+    return bool(np.all(np.isfinite(r)) and np.all(r <= SKEW_RTOL * np.maximum(k, np.finfo(float).tiny)))
+
+
+def _model_functions(cl, fam, coordinates, dissipation=True):
+    """``S(z, theta)``, ``Sdot(z, theta)`` with ``z`` the region's coordinates centred at ``x*``; with
+    ``dissipation`` (and `skew_structure`), Sdot's energy part in its dissipation form, else as traced."""
     import jax
     import jax.numpy as jnp
 
@@ -94,12 +123,20 @@ def _model_functions(cl, fam, coordinates):
     def tilt():
         return jax.grad(cl.Ud)(qs)
 
+    def H_orig(w):
+        e, pp = w[:n], w[n:]
+        qq = qs + e
+        gs = tilt()
+        return 0.5 * pp @ (cl.Md_inv(qq) @ pp) + (cl.Ud(qq) - cl.Ud(qs)) - gs @ e
+
     def S_orig(w, th):
+        return H_orig(w) + C_orig(w) @ th
+
+    def C_orig(w):
         e, pp = w[:n], w[n:]
         qq = qs + e
         gs = tilt()
         g = jax.grad(cl.Ud)(qq) - gs
-        H = 0.5 * pp @ (cl.Md_inv(qq) @ pp) + (cl.Ud(qq) - cl.Ud(qs)) - gs @ e
         if kind == "ATK" or at:
             Ap = cl.system.Minv(qq) @ pp  # A p = M^-1 pp (36)-(37)
         if kind == "phi" and at:
@@ -112,7 +149,7 @@ def _model_functions(cl, fam, coordinates):
             C = jnp.outer(p, g).reshape(-1)
         else:
             C = jnp.outer(Ap, g).reshape(-1)
-        return H + C @ th
+        return C
 
     def field_orig(w):
         e, pp = w[:n], w[n:]
@@ -122,8 +159,17 @@ def _model_functions(cl, fam, coordinates):
         gq, gp = jax.grad(Hd, argnums=(0, 1))(qq, pp)
         return cl.Fd(qq, pp) @ jnp.concatenate([gq, gp])
 
+    dissipative = dissipation and skew_structure(cl)
+
     def Sd_orig(w, th):
-        return jax.jvp(lambda v: S_orig(v, th), (w,), (field_orig(w),))[1]
+        if not dissipative:
+            return jax.jvp(lambda v: S_orig(v, th), (w,), (field_orig(w),))[1]
+        # grad H_d . F_d grad H_d = -grad_p H_d^T D_d grad_p H_d: the skew part of F_d (J and the blocks M^-1 M_d,
+        # -M_d M^-1) drops out exactly, instead of as terms that cancel (which interval arithmetic cannot see)
+        e, pp = w[:n], w[n:]
+        gp = jax.grad(H_orig)(w)[n:]
+        D = cl.Dd(qs + e, pp)
+        return -gp @ (0.5 * (D + D.T) @ gp) + jax.jvp(lambda v: C_orig(v) @ th, (w,), (field_orig(w),))[1]
 
     if coordinates == "original":
         return S_orig, Sd_orig
@@ -140,14 +186,14 @@ def _model_functions(cl, fam, coordinates):
 _CACHE: dict = {}
 
 
-def _prover(cl, fam, theta, region, near_factor=1.0) -> BoxProver:
+def _prover(cl, fam, theta, region, near_factor=1.0, dissipation=True) -> BoxProver:
     n = cl.n
     h = np.asarray(region.half_widths(n), dtype=np.float64)
-    key = (id(cl), id(fam), region.coordinates, h.tobytes(), np.asarray(theta, float).tobytes())
+    key = (id(cl), id(fam), region.coordinates, h.tobytes(), np.asarray(theta, float).tobytes(), dissipation)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is cl and hit[1] is fam:
         return hit[2]
-    S, Sd = _model_functions(cl, fam, region.coordinates)
+    S, Sd = _model_functions(cl, fam, region.coordinates, dissipation)
     pr = BoxProver(S, Sd, theta, h, near_factor=near_factor)
     if len(_CACHE) > 16:
         _CACHE.clear()
@@ -444,13 +490,13 @@ def _to_state(sess, z):
     return np.asarray(sess.cf.from_canonical(jnp.asarray(z))).tolist() if n else z.tolist()
 
 
-def _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method="full"):
+def _session(closed_loop, lyapunov, region, level, k1_floor, max_boxes, seed, method="full", dissipation=True):
     if not hasattr(region, "half_widths"):
         raise PbcError("prove supports Box regions only (a Ball region has no faces to branch on); use a Box.")
     fam, theta = _resolve(closed_loop, lyapunov)
     if method not in METHODS:
         raise PbcError(f"method must be one of {', '.join(map(repr, METHODS))}; got {method!r}.")
-    pr = _prover(closed_loop, fam, theta, region)
+    pr = _prover(closed_loop, fam, theta, region, dissipation=dissipation)
     k1f = _k1_floor(pr, k1_floor)
     if method == "split":
         pr = SplitProver(pr, closed_loop.n, float(level))

@@ -24,6 +24,10 @@ ASSUMPTIONS = (
     "The JAX tracer (jax.make_jaxpr, jax.hessian) is trusted to produce a program computing S, Sdot and their "
     "derivatives (custom JVP rules of the model, e.g. d(M^-1) = -M^-1 dM M^-1, are taken as exact derivatives); "
     "the interpreter encloses that program.",
+    "Sdot = grad S . F_d grad H_d, with its energy part grad H_d . F_d grad H_d taken as -grad_p H_d^T D_d grad_p "
+    "H_d: exact where M(q) and M_d(q) are symmetric and J(q, p) skew-symmetric, as (16)-(17) require (checked in "
+    "floats, to 1e-9 of the largest entry of F_d + blockdiag(0, D_d), at x* and 8 random states; where the check "
+    "fails, Sdot is proven as traced, without this form).",
     "Near x* the proof uses Taylor's formula with integral remainder, V(z) = z^T Q z with Q in (1/2)[Hess V] over "
     "the hull of the box and x*, valid because V(x*) = 0 and grad V(x*) = 0 hold exactly in the tilted model; the "
     "model is taken C^2 on the region.",
