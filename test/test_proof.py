@@ -167,7 +167,7 @@ def test_dissipation_form_of_sdot_equals_the_traced_one():
     import jax
     import jax.numpy as jnp
 
-    from pbctune._certify._proof import _model_functions, skew_structure
+    from pbctune._certify._proof_model import _model_functions, skew_structure
 
     m = pb.models
     loops = [
@@ -198,7 +198,7 @@ def test_sdot_stays_as_traced_where_the_interconnection_is_not_skew():
     import jax
     import jax.numpy as jnp
 
-    from pbctune._certify._proof import _model_functions, skew_structure
+    from pbctune._certify._proof_model import _model_functions, skew_structure
 
     sysm = pb.models.pendulum()
 
