@@ -5,9 +5,7 @@ from __future__ import annotations
 
 from typing import Optional
 
-import numpy as np
-
-from ._bnb import _join, _take
+from ._bnb import _take, _Tree
 
 __all__ = ["_OutOfTime", "_STree", "_Unsplittable"]
 
@@ -20,24 +18,17 @@ class _OutOfTime(Exception):
     """The deadline passed while the children of a round were being enclosed."""
 
 
-class _STree:
+class _STree(_Tree):
     """Leaves of a partition of ``E0`` (or of its faces) with their cached enclosures."""
 
     def __init__(self, lo, hi, depth, E, faces: bool):
-        self.lo, self.hi, self.depth, self.E, self.faces = lo, hi, depth, E, faces
+        super().__init__(lo, hi, depth, E)
+        self.faces = faces
 
     def take(self, idx):
         return _STree(self.lo[idx], self.hi[idx], self.depth[idx], _take(self.E, idx), self.faces)
 
     @staticmethod
-    def join(trees, faces) -> Optional["_STree"]:
-        trees = [t for t in trees if len(t.lo)]
-        if not trees:
-            return None
-        return _STree(
-            np.vstack([t.lo for t in trees]),
-            np.vstack([t.hi for t in trees]),
-            np.concatenate([t.depth for t in trees]),
-            _join([t.E for t in trees]),
-            faces,
-        )
+    def join(trees, faces) -> Optional["_STree"]:  # type: ignore[override]
+        t = _Tree.join(trees)
+        return None if t is None else _STree(t.lo, t.hi, t.depth, t.E, faces)
