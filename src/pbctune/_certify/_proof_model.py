@@ -54,53 +54,43 @@ def _model_functions(cl, fam, coordinates, dissipation=True):
     def tilt():
         return jax.grad(cl.Ud)(qs)
 
-    def H_orig(w):
+    def H_orig(w, gs):  # H_d tilted by gs = grad U_d(q*) (traced once per call of S or Sdot: `tilt`)
         e, pp = w[:n], w[n:]
         qq = qs + e
-        gs = tilt()
         return 0.5 * pp @ (cl.Md_inv(qq) @ pp) + (cl.Ud(qq) - cl.Ud(qs)) - gs @ e
 
-    def S_orig(w, th):
-        return H_orig(w) + C_orig(w) @ th
-
-    def C_orig(w):
+    def C_orig(w, gs):  # the terms multiplied by theta
         e, pp = w[:n], w[n:]
         qq = qs + e
-        gs = tilt()
         g = jax.grad(cl.Ud)(qq) - gs
         if kind == "ATK" or at:
             Ap = cl.system.Minv(qq) @ pp  # A p = M^-1 pp (36)-(37)
         if kind == "phi" and at:
-            C = jnp.atleast_1d(Ap @ g)
-        elif kind == "phi":
+            return jnp.atleast_1d(Ap @ g)
+        if kind == "phi":
             p = cf.T_orig(qq).T @ pp
-            C = jnp.atleast_1d(p @ (phi_fn(e) @ g))
-        elif kind == "constant":
+            return jnp.atleast_1d(p @ (phi_fn(e) @ g))
+        if kind == "constant":
             p = cf.T_orig(qq).T @ pp
-            C = jnp.outer(p, g).reshape(-1)
-        else:
-            C = jnp.outer(Ap, g).reshape(-1)
-        return C
+            return jnp.outer(p, g).reshape(-1)
+        return jnp.outer(Ap, g).reshape(-1)
 
-    def field_orig(w):
-        e, pp = w[:n], w[n:]
-        qq = qs + e
+    def S_orig(w, th):
         gs = tilt()
-        Hd = lambda q, p: 0.5 * p @ (cl.Md_inv(q) @ p) + cl.Ud(q) - gs @ q  # noqa: E731
-        gq, gp = jax.grad(Hd, argnums=(0, 1))(qq, pp)
-        return cl.Fd(qq, pp) @ jnp.concatenate([gq, gp])
+        return H_orig(w, gs) + C_orig(w, gs) @ th
 
     dissipative = dissipation and skew_structure(cl)
 
     def Sd_orig(w, th):
+        gs = tilt()
+        gH = jax.grad(H_orig)(w, gs)  # grad H_d, (q, p)
+        f = cl.Fd(qs + w[:n], w[n:]) @ gH  # the field of (16)
         if not dissipative:
-            return jax.jvp(lambda v: S_orig(v, th), (w,), (field_orig(w),))[1]
+            return jax.jvp(lambda v: H_orig(v, gs) + C_orig(v, gs) @ th, (w,), (f,))[1]
         # grad H_d . F_d grad H_d = -grad_p H_d^T D_d grad_p H_d: the skew part of F_d (J and the blocks M^-1 M_d,
         # -M_d M^-1) drops out exactly, instead of as terms that cancel (which interval arithmetic cannot see)
-        e, pp = w[:n], w[n:]
-        gp = jax.grad(H_orig)(w)[n:]
-        D = cl.Dd(qs + e, pp)
-        return -gp @ (0.5 * (D + D.T) @ gp) + jax.jvp(lambda v: C_orig(v) @ th, (w,), (field_orig(w),))[1]
+        gp, D = gH[n:], cl.Dd(qs + w[:n], w[n:])
+        return -gp @ (0.5 * (D + D.T) @ gp) + jax.jvp(lambda v: C_orig(v, gs) @ th, (w,), (f,))[1]
 
     if coordinates == "original":
         return S_orig, Sd_orig
