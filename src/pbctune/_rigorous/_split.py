@@ -73,6 +73,7 @@ from ._split_forms import (
     tau_search,
 )
 from ._split_refine import center_hull, center_pp, shift_forms
+from ._split_slopes import slope_keys, sloped_screen
 from ._split_tree import _OutOfTime, _STree, _Unsplittable
 
 __all__ = ["SplitProver"]
@@ -311,6 +312,7 @@ class SplitProver:
         E["c_done"] = np.zeros(K, bool)  # Sd's p-Hessians met with their centered form (`center`)
         E["hull_done"] = np.zeros(K, bool)  # the near test's e blocks with their averaged form (`center_hull`)
         E["H0pp"] = sl(HSd, box, slice(n, 2 * n), slice(n, 2 * n))  # ... around B x {0}: its base
+        E.update(slope_keys(K, n))  # the far test with e-slopes (`sloped_screen`), filled where it is tried
         return E
 
     def shift(self, E, idx, bk_cls=None):
@@ -406,6 +408,12 @@ class SplitProver:
                 tau[sh] = np.where(okh, tau_h, tau[sh])
                 E["shifted"][g] = okh
                 ok_v[sh] |= okh
+            # the far test with e-slopes where both fail (`pbctune._rigorous._split_slopes`)
+            E["sloped"][fi] = False
+            st = np.nonzero(~ok_v)[0]
+            tau_s = sloped_screen(self, E, a2, fi[st], scale[st], TAU_GRID)
+            oks = ~np.isnan(tau_s)
+            tau[st[oks]], E["sloped"][fi[st[oks]]], ok_v[st[oks]] = tau_s[oks], True, True
             E["tau"][fi] = tau
             s0 = (E["s0"][0] - k1_floor * E["e2max"], E["s0"][1])
             CSk = (E["CS"][0] - 2 * k1_floor * np.eye(n), E["CS"][1] - 2 * k1_floor * np.eye(n))

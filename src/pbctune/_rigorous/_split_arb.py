@@ -27,6 +27,7 @@ from ._jaxpr import evaluate
 from ._psd import eig_lower_arb, psd_scaled_arb
 from ._split_forms import face_reach
 from ._split_refine import centered_hessians, centered_hull
+from ._split_slopes import slope_balls, sloped_arb
 
 __all__ = ["confirm_chunk", "screen_enclosures", "LAM_SHARE"]
 
@@ -168,6 +169,14 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
             else:
                 shifted, bad_h = _shifted_arb(pr, ev, lo, hi, m, tree.E["ph"][idx], sh)
             bad = bad | bad_h
+    slopes: Any = None
+    if not s_only and "sloped" in tree.E:  # leaves the screen proved with the far test's e-slopes
+        sl = np.asarray(tree.E["sloped"][idx]) & (kinds == "far")
+        if np.any(sl):
+            slopes = [None] * K
+            for j, b in zip(np.nonzero(sl)[0], slope_balls(tree.E, idx[sl], n)):
+                slopes[j] = b
+            bad = bad | (sl & tree.E["bad_sl"][idx])
     ok = np.zeros(K, bool)
     k1s, k2s = [], []
     half = arb(0.5)
@@ -192,6 +201,7 @@ def confirm_chunk(pr, tree, idx, kinds, A2, C, k1_floor, deadline=np.inf):
         half=half,
         tau=None if faces else tree.E.get("tau"),
         shifted=shifted,
+        slopes=slopes,
         idx=idx,
     )
     for t in range(K):
@@ -493,7 +503,9 @@ def _far_leaf(D, t, s0, sd0, bS, bSd, beta2, CS, CV, A2, C, k1_floor, around=Non
     bV = [bSdv[i] + A2 * bSv[i] for i in range(n)]
     tau = float(D.tau[D.idx[t]]) if D.tau is not None else float("nan")
     far_v = False
-    if np.isfinite(tau):  # the screen's multiplier (exact float >= 0)
+    if np.isfinite(tau) and D.slopes is not None and D.slopes[t] is not None:  # the e-slopes' vertex forms
+        far_v = sloped_arb(D, t, A2, C, tau)
+    elif np.isfinite(tau):  # the screen's multiplier (exact float >= 0)
         Mv = _one_p_arb(a, bV, CV, half) - arb(tau) * _one_p_arb(s0v - C, bSv, CS, half)
         far_v = psd_scaled_arb(-Mv)
     if not far_v and around is None:

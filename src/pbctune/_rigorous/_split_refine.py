@@ -81,7 +81,8 @@ def program(base, kind: str, n: int):
     ``"third"``: ``(z, theta) -> d/dp_l Hess_pp Sd`` (n, n, n), ``p = z[n:]``, the last axis ``l``;
     ``"fourth"``: its derivative in ``e = z[:n]`` (n, n, n, n), the last axis ``e``'s; ``"third_e"``: ``d/de_k``
     of the Hessians' ``e`` columns, ``d^3 S / dz_i de_j de_k`` and the same of ``Sd`` (two outputs, (2n, n, n)
-    each, the last axis ``k``).
+    each, the last axis ``k``); ``"slopes_pp"``: ``d/de_k`` of the p-p blocks of both Hessians, ``d^3 S / dp_i dp_j
+    de_k`` and the same of ``Sd`` ((n, n, n) each, the last axis ``k``).
 
     The third derivatives are traced by forward mode through the flat Hessian program with each common
     subexpression once (`shared_program`), which traces fastest (the ball and beam's third: 1.1 s against 2.2 s
@@ -127,6 +128,14 @@ def _trace(base, kind: str, n: int):
                 return tuple(h[:, :n] for h in hess(jnp.concatenate([e, z[n:]]), th))
 
             return jax.jacfwd(cols)(z[:n])
+
+    elif kind == "slopes_pp":  # d/de_k of both p-p Hessians (`pbctune._rigorous._split_slopes`)
+        if "shared J2" not in base.higher:
+            base.higher["shared J2"] = shared_program(base.J2)
+        hess2 = jaxpr_as_fun(base.higher["shared J2"])
+
+        def fn(z, th):
+            return jax.jacfwd(lambda e: tuple(h[n:, n:] for h in hess2(jnp.concatenate([e, z[n:]]), th)))(z[:n])
 
     elif kind == "third via the model":
         Sd = base.Sd
