@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import pbctune as pb
-from pbctune._certify._proof import _model_functions, _resolve, _session
+from pbctune._certify._proof import _session
 from pbctune._certify._proof_result import claim_of
 from pbctune._rigorous._split import SCREEN_BACKEND
 from pbctune._rigorous._split_forms import centered_pp, meet
@@ -39,10 +39,14 @@ def _boxes(pr, rng, k):
     return c - r, c + r
 
 
-def _sd(c):
-    """Sd of the session's claim as a JAX function of ``(z, theta)`` (the provers' own coordinates)."""
-    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
-    return _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)[1]
+def _hessians(pr, Z):
+    """``(Hess S, Hess Sd)`` at the rows of ``Z`` by the session's own Hessian program (autodiff of S and Sd as
+    traced), evaluated by the interpreter on point boxes (a few ulps wide): no compilation."""
+    from pbctune._rigorous._interval_sound import SoundIntervalBackend
+
+    outs, bad = pr._eval(pr.base.J2, Z, Z, SoundIntervalBackend)
+    assert not np.any(bad)
+    return tuple(0.5 * (lo + hi) for lo, hi in outs)
 
 
 def _samples(rng, lo, hi, P, k):
@@ -66,14 +70,10 @@ def test_centered_hessians_enclose_autodiff_and_are_narrower(bb):
     assert keep.sum() >= 12
     natural = tuple(a.copy() for a in E["CSd"])
     pr.center(E, np.arange(len(lo)))
-    import jax
-
-    hess = jax.jit(jax.vmap(jax.hessian(_sd(c)), in_axes=(0, None)))
-    th = pr.theta
     narrower = []
     for k in np.nonzero(keep)[0]:
         Z = _samples(rng, lo[k], hi[k], E["P"][k], 400)
-        H = np.asarray(hess(Z, th))[:, n:, n:]
+        H = _hessians(pr, Z)[1][:, n:, n:]
         clo, chi = E["CSd"][0][k], E["CSd"][1][k]
         tol = 1e-12 * max(1.0, np.abs(H).max())
         assert np.all((clo - tol <= H) & (H <= chi + tol)), k
@@ -89,29 +89,40 @@ def test_centered_hessians_enclose_autodiff_and_are_narrower(bb):
 
 @pytest.mark.parametrize("fourth", [False, True])
 def test_third_derivative_bounds_enclose_autodiff(bb, fourth):
-    import jax
-    import jax.numpy as jnp
+    """``d/dp_l Hess_pp Sd`` on boxes holds the third program's values at sampled states, and that program is the
+    p-derivative of the Hessians' (central differences of the session's Hessian program agree to 1e-6)."""
+    from pbctune._rigorous._split_refine import _program_bounds
 
     c, _, sess = bb
     pr = sess.pr
     n = pr.n
-    Sd = _sd(c)
-
-    def third(z, th):
-        return jax.jacfwd(jax.hessian(lambda p: Sd(jnp.concatenate([z[:n], p]), th)))(z[n:])
-
-    f3 = jax.jit(jax.vmap(third, in_axes=(0, None)))
     rng = np.random.default_rng(4)
     lo, hi = _boxes(pr, rng, 8)
     P = np.full((8, n), 0.05)
     L, H = np.hstack([lo, -P]), np.hstack([hi, P])
     T = third_p_bounds(pr, L, H, SCREEN_BACKEND, fourth)
     plain = third_p_bounds(pr, L, H, SCREEN_BACKEND)
+    J3 = program(pr.base, "third", n)
+
+    def third(Z):  # the program at points (intervals of a point: a few ulps wide)
+        lo_, hi_ = _program_bounds(pr, J3, Z, Z, SCREEN_BACKEND, (n, n, n))
+        return 0.5 * (lo_ + hi_)
+
     for k in range(8):
         Z = _samples(rng, lo[k], hi[k], P[k], 300)
-        V = np.asarray(f3(Z, pr.theta))
+        V = third(Z)
         tol = 1e-11 * max(1.0, np.abs(V).max())
         assert np.all((T[0][k] - tol <= V) & (V <= T[1][k] + tol)), k
+    # the truth is quadratic in p (J's p-dependent terms cancel in v^T J v): the third derivatives are 0 up to
+    # rounding, and the program must agree with central differences of the Hessians to their rounding error
+    Z = _samples(rng, lo[0], hi[0], P[0], 4)
+    V = third(Z)
+    for l_ in range(n):
+        dz = np.zeros(2 * n)
+        dz[n + l_] = h = 1e-5
+        Hp, Hn = _hessians(pr, Z + dz)[1], _hessians(pr, Z - dz)[1]
+        fd = (Hp - Hn)[:, n:, n:] / (2 * h)
+        assert np.allclose(V[..., l_], fd, rtol=1e-6, atol=1e-9 * np.abs(Hp).max())
     if fourth:  # the slopes' mean-value form: measured 0.07 -> 3e-5 on a box 1e-3 wide
         assert np.median(np.max(plain[1] - plain[0], axis=(1, 2, 3)) / np.max(T[1] - T[0], axis=(1, 2, 3))) > 5
     assert program(pr.base, "third", n) is program(pr.base, "third", n)  # traced once
@@ -158,26 +169,19 @@ def test_second_order_value_forms_enclose_and_are_narrower(bb):
     """The value forms at p = 0 (``s0``, ``sd0``) meet the second-order form ``v(m) + g(m)^T d + d^T H d / 2``
     (`mv_value` with the box's Hessians): they hold at sampled states of ``B x {0}``, and the second-order form
     is narrower than the mean-value one on these boxes (measured: 3x on ball-and-beam boxes 0.06 h wide)."""
-    import jax
-
     from pbctune._rigorous._split_forms import mv_value
 
     c, _, sess = bb
     pr = sess.pr
     n = pr.n
-    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
-    S, Sd = (
-        jax.jit(jax.vmap(f, in_axes=(0, None)))
-        for f in _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)
-    )
     rng = np.random.default_rng(8)
     lo, hi = _boxes(pr, rng, 16)
     hi = lo + 6 * (hi - lo)  # wider boxes: up to 0.06 h
     E = pr.enclose(lo, hi)
     for k in range(len(lo)):
         Z = np.hstack([rng.uniform(lo[k], hi[k], (500, n)), np.zeros((500, n))])
-        for f, key in ((S, "s0"), (Sd, "sd0")):
-            v = np.asarray(f(Z, pr.theta))
+        for v, key in zip(pr.point(Z, pr.theta), ("s0", "sd0")):  # the session's compiled values of S, Sd
+            v = np.asarray(v)
             tol = 1e-13 * max(1.0, np.abs(v).max())
             assert np.all((E[key][0][k] - tol <= v) & (v <= E[key][1][k] + tol)), (k, key)
     m = 0.5 * (lo + hi)
@@ -201,10 +205,6 @@ def test_averaged_hull_blocks_enclose_the_near_tests_integrals_and_are_narrower(
     """`center_hull`: the near test's blocks ``2 int (1 - t) Hess_ee(t e) dt`` and ``int Hess_pe(t e) dt`` (``p =
     0``) of S and Sd, by quadrature of autodiff Hessians at sampled ``e`` of each box, lie in the blocks the screen
     keeps (and hands to arb, row 3), which are much narrower than the Hessians' natural range on the hull."""
-    import jax
-
-    from pbctune._certify._proof import _model_functions
-
     c, _, sess = bb
     pr = sess.pr
     n = pr.n
@@ -219,17 +219,14 @@ def test_averaged_hull_blocks_enclose_the_near_tests_integrals_and_are_narrower(
     natural = {key: tuple(a.copy() for a in E[key]) for key in keys}
     pr.center(E, np.arange(len(lo)), hull=True)
     assert np.array_equal(E["hull_done"], ok)
-    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
-    fS, fSd = _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)
-    hess = [jax.jit(jax.vmap(jax.hessian(f), in_axes=(0, None))) for f in (fS, fSd)]
     tq, wq = _gauss01(12)
     ratios = []
     for k in np.nonzero(ok)[0]:
         e = rng.uniform(lo[k], hi[k], (30, n))
         e[:4] = np.where(rng.random((4, n)) < 0.5, lo[k], hi[k])  # corners too
         Z = np.concatenate([np.hstack([t * e, np.zeros_like(e)]) for t in tq])  # (12 * 30, 2n)
-        for f, name in zip(hess, ("HS", "HSd")):
-            H = np.asarray(f(Z, pr.theta)).reshape(len(tq), len(e), 2 * n, 2 * n)
+        for H, name in zip(_hessians(pr, Z), ("HS", "HSd")):
+            H = H.reshape(len(tq), len(e), 2 * n, 2 * n)
             ee = np.einsum("t,tkij->kij", 2 * wq * (1 - tq), H[:, :, :n, :n])
             pe = np.einsum("t,tkij->kij", wq, H[:, :, n:, :n])
             for val, key in ((ee, name + "_ee"), (pe, name + "_pe")):
