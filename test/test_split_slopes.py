@@ -134,7 +134,9 @@ def test_sloped_far_test_proves_the_valley_boxes_and_arb_agrees(bb, monkeypatch)
     pr = sess.pr
     alpha = 0.9 * cert.sharp.rate
     with monkeypatch.context() as mp:
-        mp.setattr(_split, "sloped_screen", lambda pr, E, a2, idx, scale, grid: np.full(len(idx), np.nan))
+        mp.setattr(
+            _split, "sloped_screen", lambda pr, E, a2, idx, scale, grid, deadline=None: np.full(len(idx), np.nan)
+        )
         E0 = pr.enclose(lo, hi)
         assert not pr.screen(E0, alpha, sess.k1_floor)["ok"].any()
     E = pr.enclose(lo, hi)
@@ -174,3 +176,14 @@ def test_sloped_far_test_does_not_pass_a_false_claim(bb):
     D.n, D.half, D.r, D.slopes = n, arb(0.5), E["r"], slope_balls(E, np.array([0]), n)
     A2, C = arb(2) * arb(float(alpha)), arb(float(sess.level))
     assert not any(sloped_arb(D, 0, A2, C, t) for t in (0.0, 1e-6, 1e-4, 1e-2, 1.0))
+
+
+def test_sloped_screen_stops_at_its_deadline(bb):
+    """Past the screen's deadline no slopes are enclosed and no box passes (a step's budget is a hard limit)."""
+    cert, sess, _, lo, hi = bb
+    pr = sess.pr
+    E = pr.enclose(lo, hi)
+    tau = sloped_screen(pr, E, 2 * 0.9 * cert.sharp.rate, np.arange(len(lo)), np.ones(len(lo)), _split.TAU_GRID, 0.0)
+    assert np.all(np.isnan(tau)) and not E["sl_done"].any()
+    tau = sloped_screen(pr, E, 2 * 0.9 * cert.sharp.rate, np.arange(len(lo)), np.ones(len(lo)), _split.TAU_GRID)
+    assert np.sum(~np.isnan(tau)) >= 4 and E["sl_done"].any()

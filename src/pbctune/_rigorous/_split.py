@@ -342,7 +342,7 @@ class SplitProver:
         if faces:
             return {"ok": drop, "kinds": np.where(drop, "drop", "")}
         valid = ~E["bad"] & ~drop
-        near_ok, far_ok = self._tests(E, alpha, k1_floor, valid, bk_cls)
+        near_ok, far_ok = self._tests(E, alpha, k1_floor, valid, bk_cls, deadline)
         failed = valid & ~near_ok & ~far_ok
         again = failed & ~E["c_done"]
         if again.any():
@@ -352,7 +352,7 @@ class SplitProver:
             self.center(E, hull, bk_cls, deadline, hull=True)
             again[hull] = True
         if again.any():
-            n2, f2 = self._tests(E, alpha, k1_floor, again, bk_cls)
+            n2, f2 = self._tests(E, alpha, k1_floor, again, bk_cls, deadline)
             near_ok, far_ok = near_ok | n2, far_ok | f2
         ok = drop | near_ok | far_ok
         far_ok &= ~near_ok
@@ -368,8 +368,9 @@ class SplitProver:
         ok_s = psd_scaled(*block_form(E["HS_ee"], E["HS_pe"], E["CS"], ni), shift=k1_floor)
         return ok_v & ok_s
 
-    def _tests(self, E: dict, alpha: float, k1_floor: float, sel, bk_cls) -> tuple:
-        """The near and far tests (with the envelope) on the boxes ``sel`` (a mask): ``(near_ok, far_ok)``."""
+    def _tests(self, E: dict, alpha: float, k1_floor: float, sel, bk_cls, deadline=np.inf) -> tuple:
+        """The near and far tests (with the envelope) on the boxes ``sel`` (a mask): ``(near_ok, far_ok)``; the
+        e-slopes' second chance only until ``deadline``."""
         K, n = len(E["m"]), self.n
         a2 = 2.0 * alpha
         CV = _comb(E["CSd"], E["CS"], a2)
@@ -411,7 +412,7 @@ class SplitProver:
             # the far test with e-slopes where both fail (`pbctune._rigorous._split_slopes`)
             E["sloped"][fi] = False
             st = np.nonzero(~ok_v)[0]
-            tau_s = sloped_screen(self, E, a2, fi[st], scale[st], TAU_GRID)
+            tau_s = sloped_screen(self, E, a2, fi[st], scale[st], TAU_GRID, deadline)
             oks = ~np.isnan(tau_s)
             tau[st[oks]], E["sloped"][fi[st[oks]]], ok_v[st[oks]] = tau_s[oks], True, True
             E["tau"][fi] = tau

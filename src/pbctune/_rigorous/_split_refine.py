@@ -129,13 +129,15 @@ def _trace(base, kind: str, n: int):
 
             return jax.jacfwd(cols)(z[:n])
 
-    elif kind == "slopes_pp":  # d/de_k of both p-p Hessians (`pbctune._rigorous._split_slopes`)
-        if "shared J2" not in base.higher:
-            base.higher["shared J2"] = shared_program(base.J2)
-        hess2 = jaxpr_as_fun(base.higher["shared J2"])
+    elif kind == "slopes_pp":  # d/de_k of both p-p Hessians (`pbctune._rigorous._split_slopes`), through the model:
+        fs = (base.S, base.Sd)  # 3x faster to run than through the flat Hessian program (ball and beam, 512 boxes:
+        # 0.75 s against 2.1 s, the same enclosures), 0.9 s slower to trace
 
         def fn(z, th):
-            return jax.jacfwd(lambda e: tuple(h[n:, n:] for h in hess2(jnp.concatenate([e, z[n:]]), th)))(z[:n])
+            def pp(e):
+                return tuple(jax.jacfwd(jax.grad(lambda p, f=f: f(jnp.concatenate([e, p]), th)))(z[n:]) for f in fs)
+
+            return jax.jacfwd(pp)(z[:n])
 
     elif kind == "third via the model":
         Sd = base.Sd

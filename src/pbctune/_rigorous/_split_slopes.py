@@ -29,6 +29,7 @@ a leaf in arb from the same enclosures.
 from __future__ import annotations
 
 import itertools
+import time
 
 import numpy as np
 
@@ -41,6 +42,9 @@ __all__ = ["SLOPE_MAX_N", "slope_balls", "slope_forms", "slope_keys", "sloped_ar
 
 #: the test runs for ``n`` up to this (``2^n`` vertices; the slopes program has ``n^3`` outputs per function)
 SLOPE_MAX_N = 3
+
+#: boxes whose slopes are enclosed between two checks of the screen's deadline (ball and beam: 1.5-2.5 ms each)
+SLOPE_CHUNK = 256
 
 
 def slope_keys(K: int, n: int) -> dict:
@@ -147,7 +151,7 @@ def _multipliers(pr, E, a2, k, scale, grid, slopes) -> np.ndarray:
     return tau
 
 
-def sloped_screen(pr, E: dict, a2: float, idx, scale, grid) -> np.ndarray:
+def sloped_screen(pr, E: dict, a2: float, idx, scale, grid, deadline: float = np.inf) -> np.ndarray:
     """Per box of ``idx``, the first multiplier ``tau = f scale`` (``f`` in ``grid``) with which the test passes at
     every vertex (float screen of the enclosures), or NaN. Needs the screen's sound enclosures (``E["raw_*"]``)
     and ``n <= SLOPE_MAX_N``.
@@ -155,7 +159,8 @@ def sloped_screen(pr, E: dict, a2: float, idx, scale, grid) -> np.ndarray:
     A first pass tests the form at the midpoint ``d = 0`` alone (a convex combination of the vertices: the test
     cannot pass where it fails), with the p-p Hessians on ``m x [-P, P]`` (one evaluation of the Hessians); only
     the boxes it passes get their slopes (`slope_forms`, a program ``n`` times larger) and the test. On the
-    Pelican's 10-s proof 9 of 714 boxes tried passed, and the slopes of all of them took 3 s."""
+    Pelican's 10-s proof 9 of 714 boxes tried passed, and the slopes of all of them took 3 s. The slopes are
+    enclosed in chunks of `SLOPE_CHUNK` boxes until ``deadline``; the boxes not reached fail."""
     n, idx = pr.n, np.asarray(idx)
     tau = np.full(len(idx), np.nan)
     if n > SLOPE_MAX_N or "raw_S" not in E or not len(idx):
@@ -166,8 +171,11 @@ def sloped_screen(pr, E: dict, a2: float, idx, scale, grid) -> np.ndarray:
     g = g[~np.isnan(_multipliers(pr, E, a2, idx[g], scale[g], grid, False))]
     if not len(g):
         return tau
-    slope_forms(pr, E, idx[g])
-    g = g[~E["bad_sl"][idx[g]]]
+    for s in range(0, len(g), SLOPE_CHUNK):
+        if time.perf_counter() > deadline:
+            break
+        slope_forms(pr, E, idx[g[s : s + SLOPE_CHUNK]])
+    g = g[E["sl_done"][idx[g]] & ~E["bad_sl"][idx[g]]]
     tau[g] = _multipliers(pr, E, a2, idx[g], scale[g], grid, True)
     return tau
 
