@@ -96,7 +96,8 @@ def test_split_prove_rate_is_below_the_sampled_and_true_rates(pend):
     # the stages' seconds are of the whole bisection (every rate tried), within the proof's own seconds
     spent = pf.info["seconds_by_stage"]
     assert {"(a) faces: screen", "(a) faces: arb", "(c) decrease: screen", "(c) decrease: arb"} <= set(spent)
-    assert 0.5 * pf.seconds <= sum(spent.values()) <= pf.seconds + 1e-3, (spent, pf.seconds)
+    # (each stage is rounded to the millisecond)
+    assert 0.5 * pf.seconds <= sum(spent.values()) <= pf.seconds + 5e-4 * len(spent), (spent, pf.seconds)
     dense_grid_agrees(cl, fam, region, pf, pf.proven_rate, pf.level, 401)  # the proven rate attacked too
 
 

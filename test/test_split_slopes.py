@@ -187,3 +187,28 @@ def test_sloped_screen_stops_at_its_deadline(bb):
     assert np.all(np.isnan(tau)) and not E["sl_done"].any()
     tau = sloped_screen(pr, E, 2 * 0.9 * cert.sharp.rate, np.arange(len(lo)), np.ones(len(lo)), _split.TAU_GRID)
     assert np.sum(~np.isnan(tau)) >= 4 and E["sl_done"].any()
+
+
+@pytest.mark.slow  # about a minute: a whole proof
+def test_ball_and_beam_sharp_rate_proven_and_no_sampled_state_decays_slower(bb):
+    """The sharp certificate (inconclusive at any budget before the e-slopes) is proven at 0.8 of its sampled
+    rate or more, and none of 400,000 sampled states of its set, at four scales, decays slower."""
+    from pbctune._certify._proof_rate import prove_rate
+
+    cert, sess, _, _, _ = bb
+    pf = prove_rate(cert, "sharp", level=sess.level, budget_s=90, method="split")
+    assert pf.status == "proven" and 0.8 * cert.sharp.rate <= pf.proven_rate <= cert.sharp.rate
+    import jax
+
+    pr = sess.pr
+    c = claim_of(cert, "sharp")
+    fam, _ = _resolve(c["closed_loop"], c["lyapunov"])
+    # Sdot as traced (not the dissipation form the proof used): an independent evaluation
+    fns = _model_functions(c["closed_loop"], fam, c["region"].coordinates, dissipation=False)
+    both = jax.jit(jax.vmap(lambda z: tuple(f(z, pr.theta) for f in fns)))
+    rng = np.random.default_rng(11)
+    Z = rng.uniform(-1, 1, (400_000, pr.d)) * pr.h * rng.choice([1.0, 0.3, 0.1, 0.02], (400_000, 1))
+    S, Sd = (np.asarray(v) for v in both(Z))
+    inside = (S <= pf.level) & (S > 0)
+    assert inside.sum() > 50_000
+    assert np.all(Sd[inside] + 2 * pf.proven_rate * S[inside] <= 0)
