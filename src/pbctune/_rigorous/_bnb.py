@@ -108,10 +108,8 @@ class BoxProver:
         J = make_closed_jaxpr(derivatives, z0, th0)
         self.J = J  # all six outputs: the split prover's one pass per set of boxes (`SplitProver._eval_all`)
         self.J0, self.J1, self.J2 = (sub_program(J, outs) for outs in ((0, 1), (2, 3), (4, 5)))
-        self.S, self.Sd = (
-            S,
-            Sd,
-        )  # and the programs of their higher derivatives, traced on first use (`_split_refine.program`)
+        # and the programs of their higher derivatives, traced on first use (`_split_refine.program`)
+        self.S, self.Sd = S, Sd
         self.higher: dict = {}
         self.trace_s = 0.0  # seconds spent tracing those
         self._point = jax.jit(jax.vmap(jaxpr_as_fun(self.J0), in_axes=(0, None)))

@@ -182,8 +182,10 @@ def sloped_screen(pr, E: dict, a2: float, idx, scale, grid, deadline: float = np
 
 def sloped_arb(D, t: int, A2, C, tau: float) -> bool:
     """The test of leaf ``t`` of `pbctune._rigorous._split_arb.confirm_chunk` proven in arb with the screen's
-    multiplier ``tau`` (an exact float), ``A2 = 2 alpha`` and the level ``C`` (arb balls), from the same enclosures: ``D.slopes[t]`` (arb balls of ``_parts``'s
-    entries of ``S`` and ``Sd``, in that order) and the leaf's radius ``D.r[t]``."""
+    multiplier ``tau`` (an exact float), ``A2 = 2 alpha`` and the level ``C`` (arb balls), from the same
+    enclosures: ``D.slopes[t]`` (arb balls of ``_parts``'s entries of ``S`` and ``Sd``, in that order) and the
+    leaf's radius ``D.r[t]``. Each vertex's matrix is built in ball arithmetic (every product and sum rounded
+    outward) and proven negative semidefinite by `psd_scaled_arb`."""
     from flint import arb
 
     n, half = D.n, D.half
