@@ -12,6 +12,7 @@ import pbctune as pb
 from pbctune._certify._proof import _model_functions, _resolve, _session
 from pbctune._certify._proof_result import claim_of
 from pbctune._rigorous import _split
+from pbctune._rigorous import _split_slopes as _slopes
 from pbctune._rigorous._split_slopes import _parts, sloped_screen
 from pbctune._rigorous._split_tree import _STree
 
@@ -39,6 +40,12 @@ def bb():
     fns = _model_functions(c["closed_loop"], fam, c["region"].coordinates)
     lo, hi = (np.array([b[i] for b in VALLEY], float) for i in (0, 1))
     return cert, sess, fns, lo, hi
+
+
+@pytest.fixture(autouse=True)
+def _trace_at_once(monkeypatch):
+    """The slopes' program is traced however few boxes need it (a proof waits for `SLOPE_TRACE_MIN` of them)."""
+    monkeypatch.setattr(_slopes, "SLOPE_TRACE_MIN", 1)
 
 
 def _samples(rng, lo, hi, P, k):
@@ -178,10 +185,18 @@ def test_sloped_far_test_does_not_pass_a_false_claim(bb):
     assert not any(sloped_arb(D, 0, A2, C, t) for t in (0.0, 1e-6, 1e-4, 1e-2, 1.0))
 
 
-def test_sloped_screen_stops_at_its_deadline(bb):
-    """Past the screen's deadline no slopes are enclosed and no box passes (a step's budget is a hard limit)."""
+def test_sloped_screen_stops_at_its_deadline_and_traces_only_for_enough_boxes(bb, monkeypatch):
+    """Past the screen's deadline no slopes are enclosed and no box passes (a step's budget is a hard limit); the
+    slopes' program is not traced for fewer boxes than `SLOPE_TRACE_MIN`."""
     cert, sess, _, lo, hi = bb
     pr = sess.pr
+    higher = dict(pr.base.higher)
+    monkeypatch.setattr(_slopes, "SLOPE_TRACE_MIN", 32)
+    monkeypatch.setattr(pr.base, "higher", {k: v for k, v in higher.items() if k[0] != "slopes_pp"})
+    E = pr.enclose(lo, hi)
+    tau = sloped_screen(pr, E, 2 * 0.9 * cert.sharp.rate, np.arange(len(lo)), np.ones(len(lo)), _split.TAU_GRID)
+    assert np.all(np.isnan(tau)) and not E["sl_done"].any() and ("slopes_pp", pr.n) not in pr.base.higher
+    monkeypatch.setattr(pr.base, "higher", higher)
     E = pr.enclose(lo, hi)
     tau = sloped_screen(pr, E, 2 * 0.9 * cert.sharp.rate, np.arange(len(lo)), np.ones(len(lo)), _split.TAU_GRID, 0.0)
     assert np.all(np.isnan(tau)) and not E["sl_done"].any()

@@ -241,6 +241,8 @@ def psd_scaled_arb(A, shift: float = 0.0) -> bool:
     from ._arb import arb_bounds
 
     lo, hi = arb_bounds(np.diagonal(A))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):  # an unbounded diagonal: nothing to prove
+        return False
     s = _pow2_scale(0.5 * (lo + hi))
     D = np.array([[arb(float(s[i] * s[j])) for j in range(m)] for i in range(m)], dtype=object)
     AD = A * D

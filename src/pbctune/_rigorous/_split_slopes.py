@@ -46,6 +46,10 @@ SLOPE_MAX_N = 3
 #: boxes whose slopes are enclosed between two checks of the screen's deadline (ball and beam: 1.5-2.5 ms each)
 SLOPE_CHUNK = 256
 
+#: the slopes' program (2.5 s to trace on the ball and beam) is traced once a screen has this many boxes that
+#: pass the first pass: the Pelican's had at most 2 (none of which the test settled), the ball and beam's 68-450
+SLOPE_TRACE_MIN = 32
+
 
 def slope_keys(K: int, n: int) -> dict:
     """The per-box entries of `SplitProver.enclose`'s dict the test fills (NaN until `slope_forms` runs)."""
@@ -99,7 +103,7 @@ def _vertices(n: int) -> list:
 
 def _parts(E, X: str, idx, n: int, slopes: bool = True) -> tuple:
     """Float bounds of ``a(m)``, ``b(m)``, ``Hess_pp (m x P)`` and the slopes of ``X`` ("S" or "Sd"); without
-    ``slopes``, the slopes 0: the form at the midpoint alone (`sloped_screen`'s first pass)."""
+    ``slopes``, those of ``Hess_pp`` 0 (`sloped_screen`'s first pass: they alone need a program evaluated)."""
 
     def g(key, *ix):
         return tuple(a[(idx,) + ix] for a in E[key])
@@ -107,8 +111,8 @@ def _parts(E, X: str, idx, n: int, slopes: bool = True) -> tuple:
     a_m, b_m, Q_m = g("raw_" + X, 1), g("raw_g" + X, 1, slice(n, None)), g("slQ" + X)
     a_k, B_k = g("raw_g" + X, 0, slice(0, n)), g("raw_H" + X, 0, slice(n, None), slice(0, n))
     if not slopes:
-        za, zb, zd = np.zeros_like(a_k[0]), np.zeros_like(B_k[0]), np.zeros(Q_m[0].shape + (n,))
-        return a_m, b_m, Q_m, (za, za), (zb, zb), (zd, zd)
+        zd = np.zeros(Q_m[0].shape + (n,))
+        return a_m, b_m, Q_m, a_k, B_k, (zd, zd)
     return a_m, b_m, Q_m, a_k, B_k, g("slD" + X)
 
 
@@ -131,23 +135,25 @@ def _vertex(parts, s, shift: float = 0.0) -> tuple:
 
 def _multipliers(pr, E, a2, k, scale, grid, slopes) -> np.ndarray:
     """Per box of ``k``, the first ``tau = f scale`` (``f`` in ``grid``) with which the test passes at every vertex
-    (float screen of the enclosures; without ``slopes``: at the midpoint alone), or NaN."""
+    (float screen of the enclosures; without ``slopes``: those of ``Hess_pp`` taken as 0), or NaN."""
     n = pr.n
     pS, pSd = _parts(E, "S", k, n, slopes), _parts(E, "Sd", k, n, slopes)
     pV = tuple(tuple(x + a2 * y for x, y in zip(u, w)) for u, w in zip(pSd, pS))  # interval sums (a2 >= 0)
     r = E["r"][k]
-    verts = _vertices(n) if slopes else [(0.0,) * n]
-    forms = [(_vertex(pV, v * r), _vertex(pS, v * r, pr.level)) for v in map(np.asarray, verts)]
+    verts = [np.asarray(v) for v in _vertices(n)]
+    # every vertex of every box in one batch (vertex-major): one matrix test per multiplier tried
+    Mv = tuple(np.concatenate(x) for x in zip(*(_vertex(pV, v * r) for v in verts)))
+    Mc = tuple(np.concatenate(x) for x in zip(*(_vertex(pS, v * r, pr.level) for v in verts)))
     tau = np.full(len(k), np.nan)
     for f in grid:
-        todo = np.isnan(tau)
-        if not todo.any():
+        todo = np.nonzero(np.isnan(tau))[0]
+        if not len(todo):
             break
-        t_ = (f * scale)[:, None, None]
-        ok = todo.copy()
-        for Mv, Mc in forms:  # V + tau (c - S) = Mv - tau Mc at each vertex
-            ok &= psd_scaled(t_ * Mc[0] - Mv[1], t_ * Mc[1] - Mv[0])
-        tau = np.where(ok, f * scale, tau)
+        rows = (np.arange(len(verts))[:, None] * len(k) + todo[None, :]).ravel()
+        t_ = np.tile(f * scale[todo], len(verts))[:, None, None]
+        # V + tau (c - S) = Mv - tau Mc at each vertex
+        ok = psd_scaled(t_ * Mc[0][rows] - Mv[1][rows], t_ * Mc[1][rows] - Mv[0][rows]).reshape(len(verts), -1)
+        tau[todo] = np.where(ok.all(axis=0), f * scale[todo], np.nan)
     return tau
 
 
@@ -156,11 +162,12 @@ def sloped_screen(pr, E: dict, a2: float, idx, scale, grid, deadline: float = np
     every vertex (float screen of the enclosures), or NaN. Needs the screen's sound enclosures (``E["raw_*"]``)
     and ``n <= SLOPE_MAX_N``.
 
-    A first pass tests the form at the midpoint ``d = 0`` alone (a convex combination of the vertices: the test
-    cannot pass where it fails), with the p-p Hessians on ``m x [-P, P]`` (one evaluation of the Hessians); only
-    the boxes it passes get their slopes (`slope_forms`, a program ``n`` times larger) and the test. On the
-    Pelican's 10-s proof 9 of 714 boxes tried passed, and the slopes of all of them took 3 s. The slopes are
-    enclosed in chunks of `SLOPE_CHUNK` boxes until ``deadline``; the boxes not reached fail."""
+    A first pass takes the p-p Hessians on ``m x [-P, P]`` (one evaluation of the Hessians) without their slopes
+    (no proof: a filter); only the boxes it passes get those slopes (`slope_forms`, a program ``n`` times
+    larger, traced once `SLOPE_TRACE_MIN` boxes of a screen need it) and the test. On the Pelican's 10-s proof 7 of 485 boxes tried passed, and
+    tracing and enclosing the slopes of all of them took 2.7 s; a first pass at the midpoint alone passed all
+    of them. The slopes are enclosed in chunks of `SLOPE_CHUNK` boxes until ``deadline``; the boxes not reached
+    fail."""
     n, idx = pr.n, np.asarray(idx)
     tau = np.full(len(idx), np.nan)
     if n > SLOPE_MAX_N or "raw_S" not in E or not len(idx):
@@ -169,7 +176,7 @@ def sloped_screen(pr, E: dict, a2: float, idx, scale, grid, deadline: float = np
     slope_forms(pr, E, idx[g], slopes=False)
     g = g[~E["bad_sl"][idx[g]]]
     g = g[~np.isnan(_multipliers(pr, E, a2, idx[g], scale[g], grid, False))]
-    if not len(g):
+    if not len(g) or (("slopes_pp", n) not in pr.base.higher and len(g) < SLOPE_TRACE_MIN):
         return tau
     for s in range(0, len(g), SLOPE_CHUNK):
         if time.perf_counter() > deadline:
