@@ -5,6 +5,8 @@ and a false claim is not passed."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -176,11 +178,7 @@ def test_sloped_far_test_does_not_pass_a_false_claim(bb):
 
     from pbctune._rigorous._split_slopes import slope_balls, sloped_arb
 
-    class _D:
-        pass
-
-    D = _D()
-    D.n, D.half, D.r, D.slopes = n, arb(0.5), E["r"], slope_balls(E, np.array([0]), n)
+    D = SimpleNamespace(n=n, half=arb(0.5), r=E["r"], slopes=slope_balls(E, np.array([0]), n))
     A2, C = arb(2) * arb(float(alpha)), arb(float(sess.level))
     assert not any(sloped_arb(D, 0, A2, C, t) for t in (0.0, 1e-6, 1e-4, 1e-2, 1.0))
 

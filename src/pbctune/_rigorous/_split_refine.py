@@ -18,7 +18,16 @@ from ._jaxpr import evaluate, make_closed_jaxpr
 from ._split_forms import centered_pp, meet, mv_pgrad, mv_value, outward_radius
 from ._subprogram import shared_program, sub_program
 
-__all__ = ["center_hull", "center_pp", "centered_hessians", "centered_hull", "program", "shift_forms", "third_p_bounds"]
+__all__ = [
+    "center_hull",
+    "center_pp",
+    "centered_hessians",
+    "centered_hull",
+    "is_traced",
+    "program",
+    "shift_forms",
+    "third_p_bounds",
+]
 
 
 def shift_forms(pr, E, idx, bk_cls):
@@ -103,6 +112,11 @@ def program(base, kind: str, n: int):
 
 
 _PAIRED = {"third": "third_e", "third_e": "third"}
+
+
+def is_traced(base, kind: str, n: int) -> bool:
+    """Whether `program` ``kind`` is traced already (a caller may wait to need it enough before tracing it)."""
+    return (kind, n) in base.higher
 
 
 def _trace(base, kind: str, n: int):

@@ -36,7 +36,7 @@ import numpy as np
 from ._interval_sound import SoundIntervalBackend
 from ._psd import psd_scaled, psd_scaled_arb
 from ._split_forms import meet, one_p_form
-from ._split_refine import _program_bounds_all, program
+from ._split_refine import _program_bounds_all, is_traced, program
 
 __all__ = ["SLOPE_MAX_N", "slope_balls", "slope_forms", "slope_keys", "sloped_arb", "sloped_screen"]
 
@@ -176,7 +176,7 @@ def sloped_screen(pr, E: dict, a2: float, idx, scale, grid, deadline: float = np
     slope_forms(pr, E, idx[g], slopes=False)
     g = g[~E["bad_sl"][idx[g]]]
     g = g[~np.isnan(_multipliers(pr, E, a2, idx[g], scale[g], grid, False))]
-    if not len(g) or (("slopes_pp", n) not in pr.base.higher and len(g) < SLOPE_TRACE_MIN):
+    if not len(g) or (not is_traced(pr.base, "slopes_pp", n) and len(g) < SLOPE_TRACE_MIN):
         return tau
     for s in range(0, len(g), SLOPE_CHUNK):
         if time.perf_counter() > deadline:
